@@ -1,0 +1,124 @@
+"""Floating end effectors and the motion primitives that drive them.
+
+An effector is a :class:`~c3dm.sim.scene.Body` whose origin is the tool point (the suction
+cup's rim, the spatula blade's bottom edge); its ``tag`` names the tool. Primitives move it by
+linear interpolation between waypoints (paper appendix: a hover pose offset along +z above each
+pick and place pose, reached before and after it), one physics step per increment.
+
+A parallel-jaw gripper would be one more effector body here (fingers as parts, jaw joints in the
+backends) and one more primitive; tasks pick their effector by name, so nothing else changes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from c3dm.sim.backend import Backend
+from c3dm.sim.geometry import pose_from_action, slerp
+from c3dm.sim.scene import COLORS, Body, Part
+
+EFFECTORS = ("suction", "spatula")
+
+
+@dataclass(frozen=True)
+class MotionConfig:
+    hover: float = 0.1           # hover offset above pick/place poses (m)
+    speed: float = 1.0           # free-space speed (m/s)
+    approach_speed: float = 0.25  # speed near contact and while pushing (m/s)
+    probe: float = 0.03          # how far below the pick pose suction keeps looking for contact
+    park_z: float = 0.25         # parked above the camera's clipping height (0.2 m): unseen
+    park: tuple[float, float, float] = (0.5, 0.0, 0.25)  # where the effector starts
+
+
+def make_effector(kind: str, park=(0.5, 0.0, 0.25)) -> Body:
+    if kind == "suction":
+        parts = (Part("cylinder", (0.009, 0.01), (0.0, 0.0, 0.01)),
+                 Part("cylinder", (0.005, 0.04), (0.0, 0.0, 0.06)))
+        mass = 0.3
+    elif kind == "spatula":
+        parts = (Part("box", (0.004, 0.065, 0.015), (0.0, 0.0, 0.015)),
+                 Part("box", (0.004, 0.004, 0.04), (0.0, 0.0, 0.07)))
+        mass = 0.5
+    else:
+        raise ValueError(f"unknown effector {kind!r}; valid effectors: {', '.join(EFFECTORS)}")
+    return Body("effector", parts, COLORS["effector"], mass=mass, pos=tuple(park), tag=kind,
+                friction=0.5)
+
+
+def _hover(pos: np.ndarray, cfg: MotionConfig) -> np.ndarray:
+    return pos + np.array([0.0, 0.0, cfg.hover])
+
+
+def move_linear(sim: Backend, start, end, speed: float, stop_on_contact: bool = False) -> bool:
+    """Interpolate the effector from pose ``start`` to ``end`` (pos, quat), one step each
+    increment. Returns True if it stopped early on contact."""
+    (p0, q0), (p1, q1) = start, end
+    dist = float(np.linalg.norm(np.asarray(p1) - np.asarray(p0)))
+    n = max(1, math.ceil(dist / (speed * sim.dt)))
+    for i in range(1, n + 1):
+        t = i / n
+        sim.set_effector_target(p0 + t * (np.asarray(p1) - p0), slerp(q0, q1, t))
+        sim.step(1)
+        if stop_on_contact and sim.effector_contacts():
+            return True
+    return False
+
+
+class Mover:
+    """Tracks the commanded effector pose so consecutive moves chain without jumps."""
+
+    def __init__(self, sim: Backend, cfg: MotionConfig) -> None:
+        self.sim, self.cfg = sim, cfg
+        self.pose = sim.target
+
+    def to(self, pos, quat, speed: float | None = None, stop_on_contact: bool = False) -> bool:
+        target = (np.asarray(pos, float), np.asarray(quat, float))
+        hit = move_linear(self.sim, self.pose, target, speed or self.cfg.speed, stop_on_contact)
+        if hit:  # stay where contact happened
+            target = (self.sim.pose("effector")[0], target[1])
+        self.pose = target
+        return hit
+
+    def park(self) -> None:
+        """Straight up, out of the camera's depth range, before the next observation."""
+        x, y, _ = self.pose[0]
+        self.to((x, y, self.cfg.park_z), self.pose[1])
+
+
+def pick_place(sim: Backend, action: np.ndarray, cfg: MotionConfig) -> dict:
+    """Suction pick at ``action[:6]``, place at ``action[6:]``; returns what happened."""
+    pick_pos, pick_q = pose_from_action(action[:6])
+    place_pos, place_q = pose_from_action(action[6:])
+    mv = Mover(sim, cfg)
+    mv.to(_hover(pick_pos, cfg), pick_q)
+    hit = mv.to(pick_pos, pick_q, cfg.approach_speed, stop_on_contact=True)
+    if not hit:  # keep descending a little, like a real suction approach, until contact
+        hit = mv.to(pick_pos - np.array([0, 0, cfg.probe]), pick_q, cfg.approach_speed / 2,
+                    stop_on_contact=True)
+    grasped = sim.attach()
+    mv.to(_hover(pick_pos, cfg), pick_q)
+    mv.to(_hover(place_pos, cfg), place_q)
+    mv.to(place_pos, place_q, cfg.approach_speed)
+    sim.release()
+    mv.to(_hover(place_pos, cfg), place_q)
+    mv.park()
+    return {"grasped": grasped, "contact": hit}
+
+
+def push(sim: Backend, action: np.ndarray, cfg: MotionConfig) -> dict:
+    """Spatula push from pose ``action[:6]`` to ``action[6:]`` (blade across its x axis)."""
+    p0, q0 = pose_from_action(action[:6])
+    p1, q1 = pose_from_action(action[6:])
+    mv = Mover(sim, cfg)
+    mv.to(_hover(p0, cfg), q0)
+    mv.to(p0, q0, cfg.approach_speed)
+    mv.to(p1, q1, cfg.approach_speed)
+    mv.to(_hover(p1, cfg), q1)
+    mv.park()
+    return {}
+
+
+PRIMITIVES = {"pick_place": pick_place, "push": push}

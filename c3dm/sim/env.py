@@ -1,0 +1,158 @@
+"""Gymnasium environments over (task, backend): one class, one registration per task.
+
+Observation (a dict): ``image`` (s, s, 3) uint8 RGB, or (s, s, 1) float32 height map when
+``observation="depth"``; ``image_hr`` the same at ``hr_factor`` times the size; ``depth`` and
+``depth_hr`` the height maps (float32 metres above the table), always present. Images are
+rendered once at high resolution; the low-resolution ones are its area average, so both show
+the same geometry (``frame`` = :class:`c3dm.frames.ImageFrame`). Action: ``Box(12,)`` in world
+units (``c3dm.frames`` layout); periodic yaw dims are wrapped, the rest clipped to the task's
+``ActionSpace``. ``info``: ``score`` (task metric), ``success``, ``steps``.
+"""
+
+from __future__ import annotations
+
+import cv2
+import gymnasium as gym
+import numpy as np
+
+from c3dm.sim.backend import check_backend, make_backend
+from c3dm.sim.camera import Camera
+from c3dm.sim.effectors import PRIMITIVES, MotionConfig, make_effector
+from c3dm.sim.tasks import make_task
+from c3dm.sim.tasks.base import check_choice
+
+OBSERVATIONS = ("rgb", "depth")
+ENV_IDS = {"place-red-in-green": "c3dm/PlaceRedInGreen-v0",
+           "sweeping-piles": "c3dm/SweepingPiles-v0"}
+MAX_HEIGHT = 1.0
+
+
+def check_seed(seed) -> int | None:
+    if seed is None:
+        return None
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"invalid seed {seed!r}; valid seeds: integers >= 0 (or None)")
+    return int(seed)
+
+
+class SimEnv(gym.Env):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(self, task: str = "place-red-in-green", backend: str = "pybullet",
+                 observation: str = "rgb", image_size: int = 64, hr_factor: int = 4,
+                 max_steps: int | None = None, render_mode: str | None = None,
+                 motion: MotionConfig | None = None, **task_options) -> None:
+        check_choice("observation", observation, OBSERVATIONS)
+        check_backend(backend)
+        if render_mode is not None:
+            check_choice("render mode", render_mode, self.metadata["render_modes"])
+        self.task = make_task(task, **task_options)
+        self.backend_name, self.observation, self.render_mode = backend, observation, render_mode
+        self.max_steps = int(max_steps or self.task.max_steps)
+        if self.max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1, got {max_steps!r}")
+        self.camera = Camera(self.task.workspace, int(image_size), int(hr_factor))
+        self.frame = self.camera.frame
+        self.space = self.task.space
+        self.motion = motion or MotionConfig()
+        self.sim = make_backend(backend, self.camera)
+        s, hs = self.camera.size, self.camera.hr_size
+        img = (lambda n: gym.spaces.Box(0, 255, (n, n, 3), np.uint8)) if observation == "rgb" \
+            else (lambda n: gym.spaces.Box(0.0, MAX_HEIGHT, (n, n, 1), np.float32))
+        hmap = lambda n: gym.spaces.Box(0.0, MAX_HEIGHT, (n, n, 1), np.float32)  # noqa: E731
+        self.observation_space = gym.spaces.Dict(
+            {"image": img(s), "image_hr": img(hs), "depth": hmap(s), "depth_hr": hmap(hs)})
+        self.action_space = gym.spaces.Box(np.asarray(self.space.low, np.float32),
+                                           np.asarray(self.space.high, np.float32),
+                                           (12,), np.float32)
+        self.steps, self.last_score, self.seed_used = 0, 0.0, None
+        self._obs = None
+
+    # ---- gymnasium API -----------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        seed = check_seed(seed)
+        super().reset(seed=seed)
+        self.seed_used = seed
+        scene = self.task.sample_scene(self.np_random)
+        self.sim.load(scene, make_effector(self.task.effector, self.motion.park))
+        self.sim.settle(0.3)
+        self.steps, self.last_score = 0, self.task.score(self.sim)
+        self._obs = self._observe()
+        return self._obs, self._info()
+
+    def step(self, action):
+        if self.sim.scene is None:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(action, np.float64).reshape(-1)
+        if a.shape != (12,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be 12 finite numbers, got shape {np.shape(action)}")
+        a = self.clip_action(a)
+        result = PRIMITIVES[self.task.primitive](self.sim, a, self.motion)
+        self.sim.settle(0.8)
+        score = self.task.score(self.sim)
+        reward = score if self.task.primitive == "pick_place" else score - self.last_score
+        self.last_score, self.steps = score, self.steps + 1
+        terminated = bool(self.task.done(score))
+        truncated = bool(not terminated and self.steps >= self.max_steps)
+        self._obs = self._observe()
+        return self._obs, float(reward), terminated, truncated, self._info(**result)
+
+    def render(self):
+        return None if self._obs is None or self.render_mode is None else \
+            self.sim.render(self.camera.hr_size)[0]
+
+    def close(self) -> None:
+        if self.sim is not None:
+            self.sim.close()
+
+    # ---- helpers -----------------------------------------------------------------------------
+    def clip_action(self, a: np.ndarray) -> np.ndarray:
+        a = self.space.wrap(a)
+        return np.clip(a, self.space.low, self.space.high)
+
+    def oracle_action(self) -> np.ndarray:
+        """The expert's world action (12,) for the current state (float64)."""
+        return self.space.wrap(self.task.oracle(self.sim))
+
+    def render_views(self, size: int) -> tuple[np.ndarray, np.ndarray]:
+        """Raw RGB and height map at any ``size`` (benchmarks, tests)."""
+        return self.sim.render(size)
+
+    def _observe(self) -> dict:
+        rgb_hr, h_hr = self.sim.render(self.camera.hr_size)
+        s = self.camera.size
+        rgb = cv2.resize(rgb_hr, (s, s), interpolation=cv2.INTER_AREA)
+        h = cv2.resize(h_hr, (s, s), interpolation=cv2.INTER_AREA)
+        depth, depth_hr = h[..., None].astype(np.float32), h_hr[..., None].astype(np.float32)
+        if self.observation == "rgb":
+            return {"image": rgb, "image_hr": rgb_hr, "depth": depth, "depth_hr": depth_hr}
+        return {"image": depth.copy(), "image_hr": depth_hr.copy(), "depth": depth,
+                "depth_hr": depth_hr}
+
+    def _info(self, **extra) -> dict:
+        score = float(self.last_score)
+        return {"score": score, "success": bool(self.task.success(score)), "steps": self.steps,
+                **extra}
+
+
+def _factory(task: str):
+    def make(**kwargs) -> SimEnv:
+        return SimEnv(task=task, **kwargs)
+    return make
+
+
+PlaceRedInGreenEnv = _factory("place-red-in-green")
+SweepingPilesEnv = _factory("sweeping-piles")
+
+
+def register_envs() -> None:
+    for task, env_id in ENV_IDS.items():
+        if env_id not in gym.registry:
+            entry = "PlaceRedInGreenEnv" if task == "place-red-in-green" else "SweepingPilesEnv"
+            gym.register(env_id, entry_point=f"c3dm.sim.env:{entry}")
+
+
+def make_env(task: str, backend: str = "pybullet", **kwargs) -> SimEnv:
+    """Build a task env directly (no gymnasium wrappers): ``make_env("sweeping-piles",
+    backend="mujoco", observation="depth")``."""
+    return SimEnv(task=task, backend=backend, **kwargs)

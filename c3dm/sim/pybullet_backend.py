@@ -1,0 +1,177 @@
+"""pybullet backend: ``p.DIRECT`` physics, ``ER_TINY_RENDERER`` with an orthographic matrix.
+
+The floating effector is a dynamic body held by a fixed constraint to the world whose pivot is
+moved each step (the standard way to drive a floating body in pybullet); suction is a second
+fixed constraint between the effector and the touched body, created at contact and removed on
+release. pybullet quaternions are ``(x, y, z, w)``; conversions happen only in this module.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import sys
+
+import numpy as np
+import pybullet as p
+from pybullet_utils.bullet_client import BulletClient
+
+from c3dm.sim.backend import Backend, centre_of_mass
+from c3dm.sim.camera import pybullet_height, pybullet_matrices
+from c3dm.sim.geometry import rotate
+from c3dm.sim.scene import Body, Scene
+
+_KIND = {"box": p.GEOM_BOX, "cylinder": p.GEOM_CYLINDER, "capsule": p.GEOM_CAPSULE,
+         "sphere": p.GEOM_SPHERE}
+CONTACT_TOLERANCE = 1e-3  # a contact point counts when the surfaces are within 1 mm
+
+
+def _xyzw(q) -> list[float]:
+    return [float(q[1]), float(q[2]), float(q[3]), float(q[0])]
+
+
+def _wxyz(q) -> np.ndarray:
+    return np.array([q[3], q[0], q[1], q[2]], float)
+
+
+def _quiet_connect() -> BulletClient:
+    """Connect in DIRECT mode with pybullet's C-level chatter sent to stderr, not stdout
+    (``--json`` output must stay one clean object)."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        return BulletClient(connection_mode=p.DIRECT)
+    finally:
+        ctypes.CDLL(None).fflush(None)  # C stdio buffers the chatter: flush it to stderr
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+class PybulletBackend(Backend):
+    name = "pybullet"
+    dt = 1 / 240
+
+    def __init__(self, camera) -> None:
+        super().__init__(camera)
+        self.client = _quiet_connect()
+        self.ids: dict[str, int] = {}
+        self.com: dict[str, np.ndarray] = {}
+        self.names: dict[int, str] = {}
+        self._drive = self._suction = None
+
+    # ---- building ----------------------------------------------------------------------------
+    def _shapes(self, body: Body, com: np.ndarray, cache: dict) -> tuple[int, int]:
+        key = (body.parts, body.rgba, body.collide)
+        if key in cache:
+            return cache[key]
+        c = self.client
+        kw = dict(
+            shapeTypes=[_KIND[pt.kind] for pt in body.parts],
+            radii=[pt.size[0] if pt.kind != "box" else 0.0 for pt in body.parts],
+            halfExtents=[list(pt.size) if pt.kind == "box" else [0.0] * 3 for pt in body.parts],
+            lengths=[2 * pt.size[1] if pt.kind in ("cylinder", "capsule") else 0.0
+                     for pt in body.parts],
+        )
+        pos = [list(np.asarray(pt.pos) - com) for pt in body.parts]
+        orn = [_xyzw(pt.quat) for pt in body.parts]
+        vis = c.createVisualShapeArray(**kw, visualFramePositions=pos,
+                                       visualFrameOrientations=orn)
+        col = (c.createCollisionShapeArray(**kw, collisionFramePositions=pos,
+                                           collisionFrameOrientations=orn)
+               if body.collide else -1)
+        cache[key] = (col, vis)
+        return col, vis
+
+    def _add(self, body: Body, cache: dict) -> int:
+        c = self.client
+        com = centre_of_mass(body) if body.collide else np.zeros(3)
+        col, vis = self._shapes(body, com, cache)
+        start = np.asarray(body.pos) + rotate(body.quat, com)
+        bid = c.createMultiBody(max(body.mass, 0.0), col, vis, list(start), _xyzw(body.quat))
+        c.changeVisualShape(bid, -1, rgbaColor=list(body.rgba))
+        if body.collide:
+            c.changeDynamics(bid, -1, lateralFriction=body.friction, restitution=0.0,
+                             linearDamping=0.04, angularDamping=0.04)
+        self.ids[body.name], self.com[body.name], self.names[bid] = bid, com, body.name
+        return bid
+
+    def load(self, scene: Scene, effector: Body) -> None:
+        c = self.client
+        c.resetSimulation()
+        c.setPhysicsEngineParameter(fixedTimeStep=self.dt, numSolverIterations=20,
+                                    deterministicOverlappingPairs=1)
+        c.setGravity(0, 0, -9.81)
+        self.scene, self.attached, self._suction = scene, None, None
+        self.ids, self.com, self.names = {}, {}, {}
+        cache: dict = {}
+        for body in scene.bodies:
+            self._add(body, cache)
+        ee = self._add(effector, cache)
+        del self.names[ee]
+        for name in scene.names("table"):
+            c.setCollisionFilterPair(ee, self.ids[name], -1, -1, 0)
+        start = c.getBasePositionAndOrientation(ee)
+        self._drive = c.createConstraint(ee, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0],
+                                         list(-self.com["effector"]), start[0])
+        self.set_effector_target(effector.pos, effector.quat)
+
+    # ---- state -------------------------------------------------------------------------------
+    def step(self, n: int = 1) -> None:
+        for _ in range(n):
+            self.client.stepSimulation()
+
+    def pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        pos, orn = self.client.getBasePositionAndOrientation(self.ids[name])
+        q = _wxyz(orn)
+        return np.asarray(pos) - rotate(q, self.com[name]), q
+
+    def set_pose(self, name: str, pos, quat) -> None:
+        bid = self.ids[name]
+        com_pos = np.asarray(pos, float) + rotate(quat, self.com[name])
+        self.client.resetBasePositionAndOrientation(bid, list(com_pos), _xyzw(quat))
+        self.client.resetBaseVelocity(bid, [0, 0, 0], [0, 0, 0])
+
+    def _drive_effector(self, pos, quat) -> None:
+        self.client.changeConstraint(self._drive, list(map(float, pos)), _xyzw(quat),
+                                     maxForce=2000)
+
+    def effector_contacts(self) -> set[str]:
+        pts = self.client.getContactPoints(bodyA=self.ids["effector"])
+        return {self.names[pt[2]] for pt in pts
+                if pt[2] in self.names and pt[8] <= CONTACT_TOLERANCE}
+
+    def _weld(self, name: str) -> None:
+        c = self.client
+        ee, obj = self.ids["effector"], self.ids[name]
+        ee_pos, ee_orn = c.getBasePositionAndOrientation(ee)
+        ob_pos, ob_orn = c.getBasePositionAndOrientation(obj)
+        inv_pos, inv_orn = c.invertTransform(ee_pos, ee_orn)
+        rel_pos, rel_orn = c.multiplyTransforms(inv_pos, inv_orn, ob_pos, ob_orn)
+        self._suction = c.createConstraint(ee, -1, obj, -1, p.JOINT_FIXED, [0, 0, 0], rel_pos,
+                                           [0, 0, 0], rel_orn, [0, 0, 0, 1])
+        c.changeConstraint(self._suction, maxForce=200)
+
+    def _unweld(self) -> None:
+        if self._suction is not None:
+            self.client.removeConstraint(self._suction)
+            self._suction = None
+
+    def max_speed(self) -> float:
+        speeds = [np.linalg.norm(self.client.getBaseVelocity(self.ids[b.name])[0])
+                  for b in self.scene.bodies if not b.fixed and b.collide]
+        return float(max(speeds, default=0.0))
+
+    def render(self, size: int) -> tuple[np.ndarray, np.ndarray]:
+        view, proj = pybullet_matrices(self.camera, size)
+        _, _, rgba, depth, _ = self.client.getCameraImage(
+            size, size, view, proj, renderer=p.ER_TINY_RENDERER, shadow=0,
+            lightDirection=[0.2, 0.3, 1.0], flags=p.ER_NO_SEGMENTATION_MASK)
+        rgb = np.reshape(np.asarray(rgba, np.uint8), (size, size, 4))[..., :3].copy()
+        height = pybullet_height(self.camera, np.reshape(np.asarray(depth), (size, size)))
+        return rgb, height
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.disconnect()
+            self.client = None
