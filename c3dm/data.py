@@ -35,7 +35,8 @@ class DemoSet:
         if self.image.shape[:3] != (n, s, s):
             raise ValueError(f"DemoSet.image must be (N, {s}, {s}, C), got {self.image.shape}")
         if self.image_hr.shape[:3] != (n, hs, hs):
-            raise ValueError(f"DemoSet.image_hr must be (N, {hs}, {hs}, C), got {self.image_hr.shape}")
+            raise ValueError(
+                f"DemoSet.image_hr must be (N, {hs}, {hs}, C), got {self.image_hr.shape}")
         if self.image.shape[3] != self.image_hr.shape[3]:
             raise ValueError("DemoSet: image and image_hr have different channel counts")
 

@@ -1,0 +1,182 @@
+"""C3DM and C3DM-Mask: fixation-while-denoising diffusion (paper algorithms 1 and 2).
+
+The action is predicted as two chains, pick then place, each a 6-D pose with its own fixation
+point (the pose's x, y). One encoder and one denoiser serve both chains: the denoiser also
+sees a one-hot chain id and a condition pose (zeros for the pick; the pick pose for the place,
+ground truth in training, the predicted pick at inference; in the global frame).
+
+Training (algorithm 1), per sample: t ~ t_power law, eps ~ N(0, I), the noisy pose
+a_t = q(a_t | a_0) (with or without drift), the fixation p = G pos(a_0), a jittered window
+around p of half-side s(t), the constrained context cut from the cached high-res image (zoom)
+or the whole image masked outside the window (mask); for zoom the noisy pose's x, y are
+re-expressed in the window's frame; the loss is the MSE between eps_theta and eps, which stays
+in the global frame.
+
+Inference (algorithm 2, fDDP): a_T ~ U(bounds) (no drift; N(0, I) with drift), then for each
+of ``timesteps`` evenly spaced times: constrain around the last fixation point, encode,
+predict the noise, estimate a_0, take its x, y as the next fixation point, re-noise to the
+next time with fresh noise. Returns a_0 and the trace.
+
+Defaults and why (README, method section): zoom_ratio 0.2 (paper, sim); linear schedule
+(paper, sim); K = 1 noisy sample per image (paper's best for C3DM); t = u^2 rather than
+U(0, 1) and jitter (0.1 + 0.5 t) of the half-window, both from the synthetic-benchmark
+prototype: at small t the noisy action nearly gives the answer away, and the encoder must see
+the target near the window's centre often enough to learn its orientation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+import torch.nn.functional as F
+
+from c3dm import context as ctx
+from c3dm.diffusion import (
+    SCHEDULES,
+    add_noise,
+    inference_times,
+    predict_a0,
+    sample_train_times,
+    timestep_encoding,
+)
+from c3dm.frames import POSE_DIM
+from c3dm.nets import Encoder, SkipMLP
+from c3dm.policies.base import BaseConfig, ConfigError, Policy
+
+CHAINS = ("pick", "place")
+
+
+@dataclasses.dataclass
+class C3DMConfig(BaseConfig):
+    constrain: str = "zoom"
+    drift: bool = False
+    schedule: str = "linear"
+    timesteps: int = 10
+    zoom_ratio: float = 0.2
+    mask_floor: float = 0.2
+    jitter0: float = 0.1
+    jitter1: float = 0.5
+    t_power: float = 2.0
+    noise_samples: int = 1
+    time_embed: int = 64
+
+    CHOICES = {"constrain": ("zoom", "mask"), "schedule": SCHEDULES}
+
+    def validate(self) -> None:
+        super().validate()
+        for name in ("zoom_ratio", "mask_floor"):
+            if not 0 < getattr(self, name) <= 1:
+                raise ConfigError(f"{name}={getattr(self, name)!r} must be in (0, 1]")
+        if self.timesteps < 1 or self.noise_samples < 1:
+            raise ConfigError("timesteps and noise_samples must be >= 1")
+        if self.jitter0 + self.jitter1 >= 1:
+            raise ConfigError(f"jitter0 + jitter1 = {self.jitter0 + self.jitter1} must be < 1 "
+                              "(the fixation point must stay inside the window)")
+
+
+class C3DMPolicy(Policy):
+    name = "c3dm"
+    Config = C3DMConfig
+
+    def __init__(self, space, frame, cfg: C3DMConfig, in_ch, img_mean=None, img_std=None):
+        super().__init__(space, frame, cfg, in_ch, img_mean, img_std)
+        self.encoder = Encoder(in_ch, frame.size, cfg.widths, cfg.hidden, cfg.embed)
+        din = cfg.embed + POSE_DIM + cfg.time_embed + len(CHAINS) + POSE_DIM
+        self.denoiser = SkipMLP(din, POSE_DIM, cfg.hidden)
+
+    # --- one denoiser evaluation ----------------------------------------------------------
+    def _half(self, t: torch.Tensor) -> torch.Tensor:
+        if self.cfg.constrain == "zoom":
+            return ctx.zoom_half(t, self.cfg.zoom_ratio)
+        return ctx.mask_half(t, self.cfg.mask_floor)
+
+    def _context(self, image_hr, background, c, half, rot_grid):
+        """Constrained observation (B, C, S, S), normalised."""
+        if self.cfg.constrain == "zoom":
+            img = ctx.sample_window(image_hr, background, c, half, self.frame.size, rot_grid,
+                                    self.cfg.supersample)
+        else:
+            b = image_hr.shape[0]
+            full = ctx.sample_window(image_hr, background, torch.zeros(b, 2), torch.ones(b),
+                                     self.frame.size, rot_grid, self.cfg.supersample)
+            img = ctx.apply_mask(full, background, c, half)
+        return self.normalise_image(img)
+
+    def _eps(self, img, a_t, t, chain, cond, g, c, half):
+        """eps_theta in the global frame; the noisy pose goes in in the window's frame (zoom)."""
+        a_in = a_t
+        if self.cfg.constrain == "zoom":
+            a_in = torch.cat([ctx.xy_global_to_window(a_t[:, :2], g, c, half), a_t[:, 2:]], 1)
+        onehot = F.one_hot(chain, len(CHAINS)).float()
+        x = torch.cat([self.encoder(img), a_in, timestep_encoding(t, self.cfg.time_embed),
+                       onehot, cond], 1)
+        return self.denoiser(x)
+
+    # --- training ---------------------------------------------------------------------------
+    def compute_loss(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
+        rot, action = self.augment(batch["action"], generator)
+        k = self.cfg.noise_samples
+        idx = torch.arange(action.shape[0]).repeat_interleave(k)
+        n = idx.shape[0]
+        action, image_hr, background = action[idx], batch["image_hr"][idx], batch["background"][idx]
+        rot = None if rot is None else rot[idx]
+        chain = torch.randint(0, len(CHAINS), (n,), generator=generator)
+        poses = torch.stack([action[:, :POSE_DIM], action[:, POSE_DIM:]], 1)
+        a0 = poses[torch.arange(n), chain]
+        cond = torch.where(chain[:, None] == 1, poses[:, 0], torch.zeros_like(a0))
+        t = sample_train_times(n, generator, self.cfg.t_power)
+        eps = torch.randn(n, POSE_DIM, generator=generator)
+        a_t = add_noise(a0, eps, t, self.cfg.drift, self.cfg.schedule)
+        g = self.g_from_a[chain]
+        p = ctx.affine(g, a0[:, :2])
+        half = self._half(t)
+        offset = ctx.jitter(t, half, self.cfg.jitter0, self.cfg.jitter1, generator)
+        c = ctx.window_centre(p, half, offset)
+        img = self._context(image_hr, background, c, half, rot)
+        return F.mse_loss(self._eps(img, a_t, t, chain, cond, g, c, half), eps)
+
+    # --- inference --------------------------------------------------------------------------
+    @torch.no_grad()
+    def predict(self, obs: dict, generator: torch.Generator | None = None,
+                timesteps: int | None = None):
+        self.eval()
+        image_hr, background = self.obs_tensors(obs)
+        b = image_hr.shape[0]
+        times = inference_times(timesteps or self.cfg.timesteps)
+        poses, trace = [], {}
+        cond = torch.zeros(b, POSE_DIM)
+        for k, name in enumerate(CHAINS):
+            chain = torch.full((b,), k, dtype=torch.long)
+            g = self.g_from_a[k]
+            if self.cfg.drift:
+                a_t = torch.randn(b, POSE_DIM, generator=generator)
+            else:
+                a_t = torch.rand(b, POSE_DIM, generator=generator) * 2 - 1
+            p = ctx.affine(g[None], a_t[:, :2].clamp(-1, 1))
+            steps = {"t": [], "fixation_px": [], "window_centre_px": [], "window_half": [],
+                     "a_t": [], "a0_hat": []}
+            for i in range(len(times) - 1):
+                t, t_next = times[i].expand(b), times[i + 1].expand(b)
+                half = self._half(t)
+                c = ctx.window_centre(p, half)
+                img = self._context(image_hr, background, c, half, None)
+                eps_hat = self._eps(img, a_t, t, chain, cond, g, c, half)
+                a0 = predict_a0(a_t, eps_hat, t, self.cfg.drift, self.cfg.schedule)
+                for key, val in (("t", t[:1]), ("fixation_px", p), ("window_centre_px", c),
+                                 ("window_half", half), ("a_t", a_t), ("a0_hat", a0)):
+                    steps[key].append(val)
+                p = ctx.affine(g[None], a0[:, :2])
+                noise = torch.randn(b, POSE_DIM, generator=generator)
+                a_t = add_noise(a0, noise, t_next, self.cfg.drift, self.cfg.schedule)
+            poses.append(a0)
+            cond = a0
+            trace[name] = {key: torch.stack(v).numpy() for key, v in steps.items()}
+            size = self.frame.size
+            for key in ("fixation_px", "window_centre_px"):
+                trace[name][key] = ctx.grid_to_pixel(torch.as_tensor(trace[name][key]),
+                                                     size).numpy()
+            trace[name]["t"] = trace[name]["t"][:, 0]
+        action = self.to_world(torch.cat(poses, 1))
+        return action, trace
+

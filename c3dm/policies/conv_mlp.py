@@ -1,0 +1,41 @@
+"""Conv-MLP: explicit behaviour cloning, the action regressed from the whole image (MSE)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+from c3dm.frames import ACTION_DIM
+from c3dm.nets import Encoder, SkipMLP
+from c3dm.policies.base import BaseConfig, Policy
+
+
+@dataclasses.dataclass
+class ConvMLPConfig(BaseConfig):
+    pass
+
+
+class ConvMLPPolicy(Policy):
+    name = "conv-mlp"
+    Config = ConvMLPConfig
+
+    def __init__(self, space, frame, cfg: ConvMLPConfig, in_ch, img_mean=None, img_std=None):
+        super().__init__(space, frame, cfg, in_ch, img_mean, img_std)
+        self.encoder = Encoder(in_ch, frame.size, cfg.widths, cfg.hidden, cfg.embed)
+        self.head = SkipMLP(cfg.embed, ACTION_DIM, cfg.hidden)
+
+    def _forward(self, image_hr, background, rot=None) -> torch.Tensor:
+        return torch.tanh(self.head(self.encoder(self.full_view(image_hr, background, rot))))
+
+    def compute_loss(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
+        rot, action = self.augment(batch["action"], generator)
+        pred = self._forward(batch["image_hr"], batch["background"], rot)
+        err = (pred - action).pow(2) * self.active
+        return err.sum(1).mean() / self.active.sum()
+
+    @torch.no_grad()
+    def predict(self, obs: dict, generator: torch.Generator | None = None):
+        self.eval()
+        image_hr, background = self.obs_tensors(obs)
+        return self.to_world(self._forward(image_hr, background)), {}

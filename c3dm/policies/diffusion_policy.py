@@ -1,0 +1,75 @@
+"""Diffusion Policy (Chi et al.): the observation encoded once, DDPM with drift, eps-prediction.
+
+The whole 12-D action is one chain; the same encoder and denoiser as C3DM, no fixation. The
+image is the whole high-res image sampled to the encoder's size (the pixels C3DM sees at t = T).
+K = 10 noisy samples share each encoding in training (the paper's best for Diffusion Policy).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+import torch.nn.functional as F
+
+from c3dm.diffusion import SCHEDULES, add_noise, inference_times, predict_a0, timestep_encoding
+from c3dm.frames import ACTION_DIM
+from c3dm.nets import Encoder, SkipMLP
+from c3dm.policies.base import BaseConfig, ConfigError, Policy
+
+
+@dataclasses.dataclass
+class DiffusionPolicyConfig(BaseConfig):
+    schedule: str = "linear"
+    timesteps: int = 10
+    noise_samples: int = 10
+    time_embed: int = 64
+
+    CHOICES = {"schedule": SCHEDULES}
+
+    def validate(self) -> None:
+        super().validate()
+        if self.timesteps < 1 or self.noise_samples < 1:
+            raise ConfigError("timesteps and noise_samples must be >= 1")
+
+
+class DiffusionPolicy(Policy):
+    name = "diffusion-policy"
+    Config = DiffusionPolicyConfig
+
+    def __init__(self, space, frame, cfg: DiffusionPolicyConfig, in_ch, img_mean=None,
+                 img_std=None):
+        super().__init__(space, frame, cfg, in_ch, img_mean, img_std)
+        self.encoder = Encoder(in_ch, frame.size, cfg.widths, cfg.hidden, cfg.embed)
+        self.denoiser = SkipMLP(cfg.embed + ACTION_DIM + cfg.time_embed, ACTION_DIM, cfg.hidden)
+
+    def _eps(self, emb, a_t, t):
+        return self.denoiser(torch.cat([emb, a_t, timestep_encoding(t, self.cfg.time_embed)], 1))
+
+    def compute_loss(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
+        rot, action = self.augment(batch["action"], generator)
+        emb = self.encoder(self.full_view(batch["image_hr"], batch["background"], rot))
+        idx = torch.arange(action.shape[0]).repeat_interleave(self.cfg.noise_samples)
+        a0, emb = action[idx], emb[idx]
+        t = torch.rand(len(idx), generator=generator)
+        eps = torch.randn(a0.shape, generator=generator)
+        a_t = add_noise(a0, eps, t, True, self.cfg.schedule)
+        return F.mse_loss(self._eps(emb, a_t, t), eps)
+
+    @torch.no_grad()
+    def predict(self, obs: dict, generator: torch.Generator | None = None,
+                timesteps: int | None = None):
+        self.eval()
+        image_hr, background = self.obs_tensors(obs)
+        b = image_hr.shape[0]
+        emb = self.encoder(self.full_view(image_hr, background))
+        times = inference_times(timesteps or self.cfg.timesteps)
+        a_t = torch.randn(b, ACTION_DIM, generator=generator)
+        a0s = []
+        for i in range(len(times) - 1):
+            t, t_next = times[i].expand(b), times[i + 1].expand(b)
+            a0 = predict_a0(a_t, self._eps(emb, a_t, t), t, True, self.cfg.schedule)
+            a0s.append(a0)
+            noise = torch.randn(b, ACTION_DIM, generator=generator)
+            a_t = add_noise(a0, noise, t_next, True, self.cfg.schedule)
+        return self.to_world(a0), {"t": times[:-1].numpy(), "a0_hat": torch.stack(a0s).numpy()}

@@ -1,0 +1,81 @@
+"""Implicit BC (Florence et al.): an energy model E(o, a) trained with InfoNCE against uniform
+counter-examples, actions found by derivative-free optimisation.
+
+Training: for each image, the demonstrated action and ``negatives`` (default 256) actions drawn
+uniformly over the bounds (active dimensions only); the loss is the cross-entropy of
+softmax(-E) picking the demonstration. Inference (IBC's DFO): ``samples`` uniform candidates,
+``iters`` rounds of resampling by softmax(-E) and Gaussian perturbation whose scale starts at
+``noise0`` (normalised units) and shrinks by ``shrink`` each round; the lowest-energy candidate
+is returned.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+import torch.nn.functional as F
+
+from c3dm.frames import ACTION_DIM
+from c3dm.nets import Encoder, SkipMLP
+from c3dm.policies.base import BaseConfig, ConfigError, Policy
+
+
+@dataclasses.dataclass
+class IBCConfig(BaseConfig):
+    negatives: int = 256
+    samples: int = 1024
+    iters: int = 3
+    noise0: float = 0.33
+    shrink: float = 0.5
+    temperature: float = 1.0
+
+    def validate(self) -> None:
+        super().validate()
+        if self.negatives < 1 or self.samples < 1 or self.temperature <= 0:
+            raise ConfigError("negatives and samples must be >= 1 and temperature > 0")
+
+
+class IBCPolicy(Policy):
+    name = "ibc"
+    Config = IBCConfig
+
+    def __init__(self, space, frame, cfg: IBCConfig, in_ch, img_mean=None, img_std=None):
+        super().__init__(space, frame, cfg, in_ch, img_mean, img_std)
+        self.encoder = Encoder(in_ch, frame.size, cfg.widths, cfg.hidden, cfg.embed)
+        self.energy = SkipMLP(cfg.embed + ACTION_DIM, 1, cfg.hidden)
+
+    def _energy(self, emb: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """emb (B, E), actions (B, M, 12) -> energies (B, M)."""
+        b, m, _ = actions.shape
+        x = torch.cat([emb[:, None].expand(b, m, emb.shape[1]), actions], -1)
+        return self.energy(x).squeeze(-1)
+
+    def _uniform(self, b: int, m: int, generator) -> torch.Tensor:
+        u = torch.rand(b, m, ACTION_DIM, generator=generator) * 2 - 1
+        return u * self.active
+
+    def compute_loss(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
+        rot, action = self.augment(batch["action"], generator)
+        emb = self.encoder(self.full_view(batch["image_hr"], batch["background"], rot))
+        b = action.shape[0]
+        cands = torch.cat([action[:, None], self._uniform(b, self.cfg.negatives, generator)], 1)
+        logits = -self._energy(emb, cands) / self.cfg.temperature
+        return F.cross_entropy(logits, torch.zeros(b, dtype=torch.long))
+
+    @torch.no_grad()
+    def predict(self, obs: dict, generator: torch.Generator | None = None):
+        self.eval()
+        image_hr, background = self.obs_tensors(obs)
+        emb = self.encoder(self.full_view(image_hr, background))
+        b, m = emb.shape[0], self.cfg.samples
+        cands, noise = self._uniform(b, m, generator), self.cfg.noise0
+        for _ in range(self.cfg.iters):
+            probs = torch.softmax(-self._energy(emb, cands) / self.cfg.temperature, 1)
+            idx = torch.multinomial(probs, m, replacement=True, generator=generator)
+            cands = torch.gather(cands, 1, idx[..., None].expand(b, m, ACTION_DIM))
+            cands = cands + noise * torch.randn(cands.shape, generator=generator) * self.active
+            cands = cands.clamp(-1, 1)
+            noise *= self.cfg.shrink
+        best = self._energy(emb, cands).argmin(1)
+        return self.to_world(cands[torch.arange(b), best]), {}

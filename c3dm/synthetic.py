@@ -1,0 +1,160 @@
+"""The synthetic fixation task: procedurally drawn top-down images, no physics.
+
+Each image (OpenCV, drawn at the high resolution and area-downsampled to the low one) shows a
+table with one small red "T" (the pick target, about 3 px tall at 64 px), a green ring (the
+place target), and distractors of similar size and colour: T's in near colours (orange, pink,
+salmon, maroon), red shapes that are not T's (squares, discs, bars, L's) and rings in other
+colours. The label is a pick-and-place action: pick = the T's centre and yaw (the direction
+from the stem's foot to the bar, counter-clockwise from +x), place = the ring's centre with the
+pick's yaw (the object keeps its orientation; this keeps rotation augmentation consistent).
+
+The "world" is the square [-1, 1]^2 (workspace side 2); every object lies within radius 0.85 of
+the centre, so a rotation about the centre never takes it out of the image.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from c3dm.data import DemoSet
+from c3dm.frames import ActionSpace, ImageFrame
+
+WORKSPACE_SIDE = 2.0
+T_SIZE = 0.1
+TABLE = (205, 195, 175)
+RED = (215, 35, 35)
+GREEN = (40, 165, 60)
+NEAR_REDS = [(240, 140, 40), (240, 110, 165), (250, 128, 114), (150, 30, 45)]
+OTHER_RINGS = [(150, 200, 50), (40, 160, 150), (60, 90, 200)]
+# Seeds: training images use seeds 0.., held-out evaluation 1_000_000.., validation (the only
+# images any setting was chosen on) 2_000_000..
+EVAL_SEED0 = 1_000_000
+VALIDATION_SEED0 = 2_000_000
+
+
+def action_space() -> ActionSpace:
+    pose_lo, pose_hi = [-1.0, -1.0, 0.0, -math.pi, 0.0, 0.0], [1.0, 1.0, 0.0, math.pi, 0.0, 0.0]
+    per = [False, False, False, True, False, False]
+    return ActionSpace(tuple(pose_lo * 2), tuple(pose_hi * 2), tuple(per * 2))
+
+
+def image_frame(size: int = 64, hr_factor: int = 4) -> ImageFrame:
+    return ImageFrame.top_down((-1.0, 1.0), (-1.0, 1.0), size, hr_factor)
+
+
+def _t_polygons(size: float) -> list[np.ndarray]:
+    """The T as two rectangles in local (forward, lateral) coordinates."""
+    h, th = size, size / 3
+    bar = [(h / 2 - th, -h / 2), (h / 2, -h / 2), (h / 2, h / 2), (h / 2 - th, h / 2)]
+    stem = [(-h / 2, -th / 2), (h / 2 - th, -th / 2), (h / 2 - th, th / 2), (-h / 2, th / 2)]
+    return [np.array(bar), np.array(stem)]
+
+
+def _l_polygons(size: float) -> list[np.ndarray]:
+    h, th = size, size / 3
+    return [np.array([(-h / 2, -h / 2), (h / 2, -h / 2), (h / 2, -h / 2 + th), (-h / 2, -h / 2 + th)]),
+            np.array([(-h / 2, -h / 2), (-h / 2 + th, -h / 2), (-h / 2 + th, h / 2), (-h / 2, h / 2)])]
+
+
+def _rect(length: float, width: float) -> list[np.ndarray]:
+    return [np.array([(-length / 2, -width / 2), (length / 2, -width / 2), (length / 2, width / 2),
+                      (-length / 2, width / 2)])]
+
+
+class _Canvas:
+    """Draws world-frame shapes onto the high-resolution image with sub-pixel accuracy."""
+
+    SHIFT = 4
+
+    def __init__(self, frame: ImageFrame, table: tuple[int, int, int]):
+        self.frame = frame
+        self.img = np.empty((frame.hr_size, frame.hr_size, 3), np.uint8)
+        self.img[:] = table
+
+    def _px(self, world: np.ndarray) -> np.ndarray:
+        return np.round(self.frame.world_to_pixel(world, hr=True) * (1 << self.SHIFT) - 0.5
+                        * (1 << self.SHIFT)).astype(np.int32)
+
+    def polygons(self, polys, centre, yaw, colour) -> None:
+        c, s = math.cos(yaw), math.sin(yaw)
+        rot = np.array([[c, -s], [s, c]])
+        pts = [self._px(np.asarray(centre) + p @ rot.T) for p in polys]
+        cv2.fillPoly(self.img, pts, colour, cv2.LINE_AA, self.SHIFT)
+
+    def disc(self, centre, radius, colour, thickness=-1) -> None:
+        k = self.frame.hr_size / WORKSPACE_SIDE
+        cv2.circle(self.img, tuple(int(v) for v in self._px(np.asarray(centre))),
+                   int(round(radius * k * (1 << self.SHIFT))), colour,
+                   thickness if thickness < 0 else max(1, int(round(thickness * k))),
+                   cv2.LINE_AA, self.SHIFT)
+
+
+def _positions(rng: np.random.Generator, n: int, radius=0.85, min_dist=0.22) -> np.ndarray:
+    pts: list[np.ndarray] = []
+    while len(pts) < n:
+        r, a = radius * math.sqrt(rng.random()), rng.uniform(-math.pi, math.pi)
+        p = np.array([r * math.cos(a), r * math.sin(a)])
+        if all(np.linalg.norm(p - q) >= min_dist for q in pts):
+            pts.append(p)
+    return np.stack(pts)
+
+
+def render(seed: int, frame: ImageFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One scene from its seed: (low-res image, high-res image, world action (12,))."""
+    rng = np.random.default_rng(seed)
+    table = tuple(int(np.clip(v + rng.integers(-12, 13), 0, 255)) for v in TABLE)
+    canvas = _Canvas(frame, table)
+    n_distract = int(rng.integers(8, 11))
+    n_rings = 2
+    pos = _positions(rng, 2 + n_rings + n_distract)
+    yaw = rng.uniform(-math.pi, math.pi)
+    canvas.polygons(_t_polygons(T_SIZE), pos[0], yaw, RED)
+    canvas.disc(pos[1], 0.085, GREEN, thickness=0.035)
+    for i in range(n_rings):
+        colour = OTHER_RINGS[rng.integers(len(OTHER_RINGS))]
+        canvas.disc(pos[2 + i], 0.085, colour, thickness=0.035)
+    for p in pos[2 + n_rings:]:
+        kind, ang = int(rng.integers(5)), rng.uniform(-math.pi, math.pi)
+        size = T_SIZE * rng.uniform(0.9, 1.1)
+        if kind == 0 or kind == 1:  # a T in a near colour
+            canvas.polygons(_t_polygons(size), p, ang, NEAR_REDS[rng.integers(len(NEAR_REDS))])
+        elif kind == 2:  # a red square
+            canvas.polygons(_rect(size * 0.8, size * 0.8), p, ang, RED)
+        elif kind == 3:  # a red L or bar
+            polys = _l_polygons(size) if rng.random() < 0.5 else _rect(size * 1.2, size / 3)
+            canvas.polygons(polys, p, ang, RED)
+        else:  # a red disc
+            canvas.disc(p, size * 0.45, RED)
+    hr = canvas.img
+    lr = cv2.resize(hr, (frame.size, frame.size), interpolation=cv2.INTER_AREA)
+    action = np.array([pos[0][0], pos[0][1], 0, yaw, 0, 0, pos[1][0], pos[1][1], 0, yaw, 0, 0])
+    return lr, hr, action
+
+
+def make_demos(seeds, size: int = 64, hr_factor: int = 4) -> DemoSet:
+    """A DemoSet of synthetic scenes, one per seed."""
+    frame = image_frame(size, hr_factor)
+    seeds = [int(s) for s in seeds]
+    rows = [render(s, frame) for s in seeds]
+    return DemoSet(np.stack([r[0] for r in rows]), np.stack([r[1] for r in rows]),
+                   np.stack([r[2] for r in rows]), action_space(), frame,
+                   {"task": "synthetic", "seeds": seeds, "observation": "rgb"})
+
+
+def score(space: ActionSpace, pred: np.ndarray, true: np.ndarray,
+          pos_tol: float = 0.02 * WORKSPACE_SIDE, yaw_tol_deg: float = 15.0) -> dict:
+    """Per-image errors and success flags for predicted vs true world actions ``(N, 12)``.
+
+    Success = pick position error <= 2 % of the workspace side and pick yaw error <= 15 deg.
+    The place position is scored alongside (``place_pos_ok``) but is not part of success.
+    """
+    err = space.error(pred, true)
+    pos = np.linalg.norm(err[:, 0:2], axis=1)
+    yaw = np.degrees(np.abs(err[:, 3]))
+    place = np.linalg.norm(err[:, 6:8], axis=1)
+    return {"pos_err": pos, "yaw_err_deg": yaw, "place_err": place,
+            "pos_ok": pos <= pos_tol, "yaw_ok": yaw <= yaw_tol_deg,
+            "success": (pos <= pos_tol) & (yaw <= yaw_tol_deg), "place_pos_ok": place <= pos_tol}

@@ -1,0 +1,137 @@
+"""Contract tests over every registered policy (and C3DM's variants)."""
+
+import numpy as np
+import pytest
+import torch
+
+from c3dm import diffusion as D
+from c3dm.policies import REGISTRY, load_policy, make_policy
+from c3dm.policies.base import ConfigError, DemoTensors
+from c3dm.synthetic import make_demos
+
+TINY = {"widths": (8, 8, 8, 8), "hidden": 32, "embed": 32}
+VARIANTS = [("c3dm", {}), ("c3dm", {"drift": True}), ("c3dm", {"constrain": "mask"}),
+            ("diffusion-policy", {}), ("conv-mlp", {}), ("ibc", {"negatives": 16, "samples": 64})]
+
+
+@pytest.fixture(scope="module")
+def demos():
+    return make_demos(range(6), size=32)
+
+
+def _make(name, settings, demos):
+    extra = {"timesteps": 3} if name in ("c3dm", "diffusion-policy") else {}
+    policy = make_policy(name, demos.space, demos.frame, 3, **{**TINY, **extra, **settings})
+    policy.set_image_stats(demos)
+    return policy
+
+
+def test_every_registered_policy_is_covered():
+    assert {name for name, _ in VARIANTS} == set(REGISTRY)
+
+
+@pytest.mark.parametrize("name,settings", VARIANTS)
+def test_loss_backward_save_load_bounds(name, settings, demos, tmp_path):
+    policy = _make(name, settings, demos)
+    batch = DemoTensors(demos).batch(torch.arange(len(demos)))
+    loss = policy.compute_loss(batch, torch.Generator().manual_seed(0))
+    assert loss.dim() == 0 and torch.isfinite(loss)
+    loss.backward()
+    grads = [p.grad for p in policy.encoder.parameters() if p.grad is not None]
+    assert grads and any(float(g.abs().sum()) > 0 for g in grads)
+    torch.optim.Adam(policy.parameters(), 1e-3).step()
+
+    obs = {"image": demos.image[:4], "image_hr": demos.image_hr[:4]}
+    action, trace = policy.predict(obs, generator=torch.Generator().manual_seed(1))
+    assert action.shape == (4, 12)
+    assert np.all(action >= np.asarray(demos.space.low) - 1e-9)
+    assert np.all(action <= np.asarray(demos.space.high) + 1e-9)
+    assert isinstance(trace, dict)
+
+    path = tmp_path / "policy.pt"
+    policy.save(path)
+    again = load_policy(path)
+    action2, _ = again.predict(obs, generator=torch.Generator().manual_seed(1))
+    assert np.array_equal(action, action2)
+    assert type(again) is type(policy) and again.cfg == policy.cfg
+    # one observation without a batch dimension works too
+    single, _ = again.predict({"image": demos.image[0], "image_hr": demos.image_hr[0]})
+    assert single.shape == (1, 12)
+
+
+def test_config_errors_name_the_bad_value_and_the_valid_ones(demos):
+    with pytest.raises(ConfigError, match=r"constrain='crop' is not valid; valid: 'zoom', 'mask'"):
+        make_policy("c3dm", demos.space, demos.frame, 3, constrain="crop")
+    with pytest.raises(ConfigError, match="unknown setting"):
+        make_policy("conv-mlp", demos.space, demos.frame, 3, timesteps=5)
+    with pytest.raises(ConfigError, match="valid: c3dm, diffusion-policy, conv-mlp, ibc"):
+        make_policy("transporter", demos.space, demos.frame, 3)
+    with pytest.raises(ConfigError, match="drift"):
+        make_policy("c3dm", demos.space, demos.frame, 3, drift="yes")
+    with pytest.raises(ConfigError, match="jitter"):
+        make_policy("c3dm", demos.space, demos.frame, 3, jitter0=0.5, jitter1=0.6)
+
+
+@pytest.mark.parametrize("drift", [False, True])
+@pytest.mark.parametrize("constrain", ["zoom", "mask"])
+def test_fddp_with_oracle_denoiser_converges_to_target(drift, constrain, demos):
+    """Algorithm 2 with an eps_theta that returns the true noise lands on the demonstration."""
+    policy = _make("c3dm", {"drift": drift, "constrain": constrain, "timesteps": 10}, demos)
+    target = torch.as_tensor(demos.space.normalize(demos.action[:4]), dtype=torch.float32)
+
+    def oracle(img, a_t, t, chain, cond, g, c, half):
+        a0 = torch.where(chain[:, None] == 0, target[:, :6], target[:, 6:])
+        ab = D.alpha_bar(t)[:, None]
+        return (a_t - (ab.sqrt() if drift else 1.0) * a0) / (1 - ab).sqrt()
+
+    policy._eps = oracle
+    action, trace = policy.predict({"image": demos.image[:4], "image_hr": demos.image_hr[:4]},
+                                   generator=torch.Generator().manual_seed(0))
+    assert np.allclose(action, demos.action[:4], atol=1e-4)
+    for chain in ("pick", "place"):
+        tr = trace[chain]
+        assert tr["a0_hat"].shape == (10, 4, 6) and tr["fixation_px"].shape == (10, 4, 2)
+        assert np.allclose(tr["t"], np.linspace(1, 0.1, 10))
+        # windows shrink from the whole image to the final ratio (the mask's floor holds last)
+        assert np.all(np.diff(tr["window_half"], axis=0) <= 1e-6)
+        assert np.allclose(tr["window_half"][0], 1.0)
+        final = 0.2 + 0.8 * 0.1 if constrain == "zoom" else 0.2
+        assert np.allclose(tr["window_half"][-1], final)
+        # after the first step every fixation point is the target's pixel
+        off = 0 if chain == "pick" else 6
+        px = demos.frame.world_to_pixel(demos.action[:4, off:off + 2])
+        assert np.allclose(tr["fixation_px"][1:], px[None], atol=1e-3)
+
+
+def test_window_frame_is_what_the_denoiser_sees(demos):
+    """Zoom re-expresses the noisy pose's x, y in the window; noise stays global."""
+    policy = _make("c3dm", {}, demos)
+    seen = {}
+    orig = policy.denoiser.forward
+
+    def spy(x):
+        seen["x"] = x
+        return orig(x)
+
+    policy.denoiser.forward = spy
+    b = 3
+    a_t = torch.tensor([[0.5, -0.5, 0, 0.1, 0, 0]]).repeat(b, 1)
+    g = policy.g_from_a[0]
+    c = torch.tensor([[0.5, 0.5]]).repeat(b, 1)
+    half = torch.full((b,), 0.25)
+    img = torch.zeros(b, 3, 32, 32)
+    policy._eps(img, a_t, torch.full((b,), 0.3), torch.zeros(b, dtype=torch.long),
+                torch.zeros(b, 6), g, c, half)
+    a_in = seen["x"][:, policy.cfg.embed:policy.cfg.embed + 6]
+    # grid of (0.5, -0.5) is (0.5, 0.5): the window's centre, so the window frame's origin
+    assert torch.allclose(a_in[:, :2], torch.zeros(b, 2), atol=1e-6)
+    assert torch.allclose(a_in[:, 2:], a_t[:, 2:])
+
+
+def test_short_training_reduces_loss(demos):
+    from c3dm.train import train
+
+    policy = _make("c3dm", {}, demos)
+    stats = train(policy, demos, steps=60, batch_size=8, lr=1e-3, seed=0, progress=False)
+    assert stats["loss_last"] < 0.8 * stats["loss_first"]
+    assert stats["images_per_s"] > 0
