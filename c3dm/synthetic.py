@@ -54,9 +54,9 @@ def _t_polygons(size: float) -> list[np.ndarray]:
 
 
 def _l_polygons(size: float) -> list[np.ndarray]:
-    h, th = size, size / 3
-    return [np.array([(-h / 2, -h / 2), (h / 2, -h / 2), (h / 2, -h / 2 + th), (-h / 2, -h / 2 + th)]),
-            np.array([(-h / 2, -h / 2), (-h / 2 + th, -h / 2), (-h / 2 + th, h / 2), (-h / 2, h / 2)])]
+    a, th = size / 2, size / 3
+    return [np.array([(-a, -a), (a, -a), (a, -a + th), (-a, -a + th)]),
+            np.array([(-a, -a), (-a + th, -a), (-a + th, a), (-a, a)])]
 
 
 def _rect(length: float, width: float) -> list[np.ndarray]:

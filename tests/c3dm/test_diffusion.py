@@ -79,7 +79,7 @@ def test_inference_times_and_training_times():
         D.inference_times(0)
     gen = torch.Generator().manual_seed(0)
     u = D.sample_train_times(100_000, gen, 1.0)
-    assert 0 <= float(u.min()) and float(u.max()) <= 1
+    assert float(u.min()) >= 0 and float(u.max()) <= 1
     assert float(u.mean()) == pytest.approx(0.5, abs=0.01)
     sq = D.sample_train_times(100_000, gen, 2.0)
     assert float(sq.mean()) == pytest.approx(1 / 3, abs=0.01)

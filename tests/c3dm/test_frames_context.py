@@ -133,7 +133,8 @@ def test_zoom_puts_fixation_at_window_centre_and_fills_background():
 def test_mask_keeps_window_and_sets_background():
     img = torch.rand(2, 3, 16, 16)
     bg = torch.tensor([[9.0, 9.0, 9.0], [7.0, 7.0, 7.0]])
-    out = ctx.apply_mask(img, bg, torch.tensor([[0.0, 0.0], [-0.5, 0.5]]), torch.tensor([0.5, 0.25]))
+    centres = torch.tensor([[0.0, 0.0], [-0.5, 0.5]])
+    out = ctx.apply_mask(img, bg, centres, torch.tensor([0.5, 0.25]))
     assert torch.equal(out[0, :, 4:12, 4:12], img[0, :, 4:12, 4:12])
     assert torch.all(out[0, :, :4] == 9) and torch.all(out[0, :, :, 12:] == 9)
     assert torch.equal(out[1, :, 10:14, 2:6], img[1, :, 10:14, 2:6])
