@@ -11,11 +11,10 @@ import argparse
 import importlib
 import sys
 
+from c3dm.errors import UsageError
+
 COMMAND_MODULES = ("c3dm.bench_synthetic", "c3dm.sim.cli")
-
-
-class UsageError(Exception):
-    """A bad argument: printed as one line, exit status 2, never a traceback."""
+__all__ = ["UsageError", "build_parser", "main"]
 
 
 def build_parser() -> argparse.ArgumentParser:
