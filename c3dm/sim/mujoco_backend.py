@@ -3,7 +3,9 @@
 The floating effector is a mocap body (kinematic, moved to its target each step). Suction is a
 weld equality per graspable body, inactive in the model; attaching sets the weld's relative pose
 to the current one and activates it, releasing deactivates it. Shadows are off and
-multisampling is off (crisp pixels; see the ARCHITECTURE note: shadows cost ~25x). Collision
+multisampling is off (crisp pixels; see the ARCHITECTURE note: shadows cost ~25x). The clip
+planes are the camera's (``znear``/``zfar`` are relative to ``extent``, set to 1), so the parked
+effector above 0.2 m is not rendered, as in pybullet. Collision
 bits: table (type 2, affinity 1), objects (1, 3), effector (4, 1): the effector touches objects
 but never the table.
 """
@@ -67,7 +69,9 @@ class MujocoBackend(Backend):
         return f"""<mujoco model="c3dm">
 <compiler angle="radian" autolimits="true"/>
 <option timestep="{self.dt}" integrator="implicitfast" cone="elliptic" impratio="2"/>
+<statistic extent="1" center="{_f(self.camera.eye[:2])} 0"/>
 <visual><global offwidth="{max(size, 64)}" offheight="{max(size, 64)}"/>
+<map znear="{self.camera.near}" zfar="{self.camera.far}"/>
 <quality shadowsize="0" offsamples="0"/><headlight ambient="0.35 0.35 0.35"
  diffuse="0.35 0.35 0.35" specular="0 0 0"/></visual>
 <worldbody><light pos="0.5 0.3 2" dir="-0.1 -0.15 -1" castshadow="false" diffuse="0.3 0.3 0.3"/>

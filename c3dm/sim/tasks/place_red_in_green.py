@@ -66,7 +66,7 @@ class PlaceRedInGreen(Task):
     name = "place-red-in-green"
     primitive = "pick_place"
     effector = "suction"
-    max_steps = 1
+    max_steps = 3  # retries after a failed attempt (Ravens-style); max_steps=1: single shot
     workspace = Workspace((0.5, 0.0), 0.5)
 
     def __init__(self, distractors: str = "seen", n_distractors: tuple[int, int] = (4, 10)):

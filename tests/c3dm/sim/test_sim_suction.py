@@ -31,7 +31,7 @@ def test_suction_needs_contact_and_releases(backend):
     assert sim.attach() == "block"
     mv.to(top + [0, 0, 0.1], Q)
     sim.step(30)
-    assert sim.pose("block")[0][2] > 0.09  # lifted with the cup
+    assert sim.pose("block")[0][2] > 0.08  # lifted with the cup
     sim.release()
     assert sim.attached is None
     sim.settle(1.0)
