@@ -21,6 +21,7 @@ register_envs()
 
 def read_demos(path, successful_only: bool = True):
     from c3dm.sim.demos import read_demos as _read
+
     return _read(path, successful_only=successful_only)
 
 
@@ -29,5 +30,15 @@ def evaluate_action(env: SimEnv, action):
     return env.step(action)
 
 
-__all__ = ["BACKENDS", "DISTRACTOR_SETS", "ENV_IDS", "OBSERVATIONS", "TASKS", "SimEnv",
-           "evaluate_action", "make_env", "read_demos", "register_envs"]
+__all__ = [
+    "BACKENDS",
+    "DISTRACTOR_SETS",
+    "ENV_IDS",
+    "OBSERVATIONS",
+    "TASKS",
+    "SimEnv",
+    "evaluate_action",
+    "make_env",
+    "read_demos",
+    "register_envs",
+]

@@ -45,7 +45,7 @@ def part_volumes(body: Body) -> np.ndarray:
             vols.append(np.pi * p.size[0] ** 2 * 2 * p.size[1])
         else:
             r, h = p.size
-            vols.append(np.pi * r * r * 2 * h + 4 / 3 * np.pi * r ** 3)
+            vols.append(np.pi * r * r * 2 * h + 4 / 3 * np.pi * r**3)
     return np.asarray(vols)
 
 

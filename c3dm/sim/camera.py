@@ -27,7 +27,7 @@ class Camera:
     size: int = 64
     hr_factor: int = 4
     height: float = 1.0
-    near: float = 0.8   # sees z in [-0.2, 0.2]: the effector parked above 0.2 m is clipped away
+    near: float = 0.8  # sees z in [-0.2, 0.2]: the effector parked above 0.2 m is clipped away
     far: float = 1.2
 
     def __post_init__(self) -> None:
@@ -57,12 +57,14 @@ def pybullet_matrices(cam: Camera, size: int) -> tuple[list[float], list[float]]
     left, right = -half + shift, half + shift
     bottom, top = -half + shift, half + shift
     n, f = cam.near, cam.far
-    proj = np.array([
-        [2 / (right - left), 0, 0, -(right + left) / (right - left)],
-        [0, 2 / (top - bottom), 0, -(top + bottom) / (top - bottom)],
-        [0, 0, -2 / (f - n), -(f + n) / (f - n)],
-        [0, 0, 0, 1],
-    ])
+    proj = np.array(
+        [
+            [2 / (right - left), 0, 0, -(right + left) / (right - left)],
+            [0, 2 / (top - bottom), 0, -(top + bottom) / (top - bottom)],
+            [0, 0, -2 / (f - n), -(f + n) / (f - n)],
+            [0, 0, 0, 1],
+        ]
+    )
     return view.T.flatten().tolist(), proj.T.flatten().tolist()
 
 
@@ -81,8 +83,10 @@ def pybullet_height(cam: Camera, depth_buffer: np.ndarray) -> np.ndarray:
 def mujoco_camera_xml(cam: Camera, name: str = "top") -> str:
     """The MJCF ``<camera>``: orthographic, ``fovy`` = view height in metres (MuJoCo >= 3)."""
     x, y, z = cam.eye
-    return (f'<camera name="{name}" pos="{x} {y} {z}" xyaxes="1 0 0 0 1 0" '
-            f'projection="orthographic" fovy="{cam.workspace.side}"/>')
+    return (
+        f'<camera name="{name}" pos="{x} {y} {z}" xyaxes="1 0 0 0 1 0" '
+        f'projection="orthographic" fovy="{cam.workspace.side}"/>'
+    )
 
 
 def mujoco_height(cam: Camera, depth: np.ndarray) -> np.ndarray:

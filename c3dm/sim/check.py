@@ -10,8 +10,12 @@ import numpy as np
 from c3dm.sim.env import SimEnv
 
 
-def run_episode(env: SimEnv, seed: int, policy: Callable[[dict, SimEnv], np.ndarray] | None = None,
-                on_step: Callable | None = None) -> dict:
+def run_episode(
+    env: SimEnv,
+    seed: int,
+    policy: Callable[[dict, SimEnv], np.ndarray] | None = None,
+    on_step: Callable | None = None,
+) -> dict:
     """One episode from ``reset(seed)``; ``policy(obs, env)`` defaults to the oracle.
 
     ``on_step(obs, action, env)`` sees each observation with the action taken from it.
@@ -25,12 +29,18 @@ def run_episode(env: SimEnv, seed: int, policy: Callable[[dict, SimEnv], np.ndar
             on_step(obs, action, env)
         obs, reward, terminated, truncated, info = env.step(action)
         total += reward
-    return {"seed": seed, "score": info["score"], "success": info["success"],
-            "steps": info["steps"], "return": total}
+    return {
+        "seed": seed,
+        "score": info["score"],
+        "success": info["success"],
+        "steps": info["steps"],
+        "return": total,
+    }
 
 
-def oracle_check(task: str, backend: str, episodes: int, seed: int = 0, progress=None,
-                 **env_kwargs) -> dict:
+def oracle_check(
+    task: str, backend: str, episodes: int, seed: int = 0, progress=None, **env_kwargs
+) -> dict:
     """Seeds ``seed .. seed + episodes - 1``; success rate, mean score, episodes/s."""
     env = SimEnv(task=task, backend=backend, **env_kwargs)
     rows, t0 = [], time.perf_counter()
@@ -44,7 +54,10 @@ def oracle_check(task: str, backend: str, episodes: int, seed: int = 0, progress
     wall = time.perf_counter() - t0
     scores = np.array([r["score"] for r in rows])
     return {
-        "task": task, "backend": backend, "episodes": episodes, "seed": seed,
+        "task": task,
+        "backend": backend,
+        "episodes": episodes,
+        "seed": seed,
         "options": {**env.task.options, "observation": env.observation},
         "success_rate": float(np.mean([r["success"] for r in rows])),
         "mean_reward": float(scores.mean()),

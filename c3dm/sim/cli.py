@@ -17,6 +17,7 @@ BACKEND_NAMES = ("pybullet", "mujoco")
 
 def _usage(msg: str):
     from c3dm.cli import UsageError
+
     return UsageError(msg)
 
 
@@ -45,23 +46,29 @@ def _env_options(args) -> dict:
     opts = {"image_size": _int(args.image_size, "image size", 8)}
     if getattr(args, "observation", None) is not None:
         if args.observation not in OBSERVATIONS:
-            raise _usage(f"unknown observation {args.observation!r}; valid observations: "
-                         f"{', '.join(OBSERVATIONS)}")
+            raise _usage(
+                f"unknown observation {args.observation!r}; valid observations: "
+                f"{', '.join(OBSERVATIONS)}"
+            )
         opts["observation"] = args.observation
     if args.distractors is not None:
         if args.task != "place-red-in-green":
             raise _usage("--distractors applies only to place-red-in-green")
         if args.distractors not in DISTRACTOR_SETS:
-            raise _usage(f"unknown distractor set {args.distractors!r}; valid distractor sets: "
-                         f"{', '.join(DISTRACTOR_SETS)}")
+            raise _usage(
+                f"unknown distractor set {args.distractors!r}; valid distractor sets: "
+                f"{', '.join(DISTRACTOR_SETS)}"
+            )
         opts["distractors"] = args.distractors
     return opts
 
 
 def _progress(total: int, desc: str):
     from tqdm import tqdm
-    bar = tqdm(total=total, desc=desc, file=sys.stderr, leave=False,
-               disable=not sys.stderr.isatty())
+
+    bar = tqdm(
+        total=total, desc=desc, file=sys.stderr, leave=False, disable=not sys.stderr.isatty()
+    )
     return bar
 
 
@@ -75,16 +82,33 @@ def _print(result: dict, as_json: bool, lines) -> None:
 
 def _add_common(p: argparse.ArgumentParser, episodes: bool = True) -> None:
     p.add_argument("--task", required=True, metavar="TASK", help=f"one of {', '.join(TASK_NAMES)}")
-    p.add_argument("--backend", default="pybullet", metavar="BACKEND",
-                   help=f"one of {', '.join(BACKEND_NAMES)} (default pybullet)")
-    p.add_argument("--seed", default="0", metavar="S",
-                   help="first episode seed, an integer >= 0; episode i uses S+i (default 0)")
-    p.add_argument("--distractors", default=None, metavar="SET",
-                   help="place-red-in-green only: seen (default), unseen, mix or none")
-    p.add_argument("--observation", default=None, metavar="OBS",
-                   help="rgb (default) or depth (height map)")
-    p.add_argument("--image-size", default="64", metavar="PX",
-                   help="low-resolution image side in pixels (default 64; high res is 4x)")
+    p.add_argument(
+        "--backend",
+        default="pybullet",
+        metavar="BACKEND",
+        help=f"one of {', '.join(BACKEND_NAMES)} (default pybullet)",
+    )
+    p.add_argument(
+        "--seed",
+        default="0",
+        metavar="S",
+        help="first episode seed, an integer >= 0; episode i uses S+i (default 0)",
+    )
+    p.add_argument(
+        "--distractors",
+        default=None,
+        metavar="SET",
+        help="place-red-in-green only: seen (default), unseen, mix or none",
+    )
+    p.add_argument(
+        "--observation", default=None, metavar="OBS", help="rgb (default) or depth (height map)"
+    )
+    p.add_argument(
+        "--image-size",
+        default="64",
+        metavar="PX",
+        help="low-resolution image side in pixels (default 64; high res is 4x)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
 
@@ -95,14 +119,20 @@ def cmd_check(args) -> int:
     from c3dm.sim.check import oracle_check
 
     bar = _progress(episodes, f"{args.task}/{args.backend}")
-    res = oracle_check(args.task, args.backend, episodes, seed, progress=lambda r: bar.update(),
-                       **opts)
+    res = oracle_check(
+        args.task, args.backend, episodes, seed, progress=lambda r: bar.update(), **opts
+    )
     bar.close()
-    _print(res, args.json, lambda r: [
-        f"{r['task']} on {r['backend']}: oracle success {100 * r['success_rate']:.1f}% "
-        f"over {r['episodes']} episodes, mean reward {r['mean_reward']:.3f}, "
-        f"{r['episodes_per_s']:.2f} episodes/s",
-        *( [f"failed seeds: {r['failed_seeds']}"] if r["failed_seeds"] else [])])
+    _print(
+        res,
+        args.json,
+        lambda r: [
+            f"{r['task']} on {r['backend']}: oracle success {100 * r['success_rate']:.1f}% "
+            f"over {r['episodes']} episodes, mean reward {r['mean_reward']:.3f}, "
+            f"{r['episodes_per_s']:.2f} episodes/s",
+            *([f"failed seeds: {r['failed_seeds']}"] if r["failed_seeds"] else []),
+        ],
+    )
     return 0
 
 
@@ -115,12 +145,24 @@ def cmd_demos(args) -> int:
     from c3dm.sim.demos import record_demos
 
     bar = _progress(n, f"demos {args.task}/{args.backend}")
-    res = record_demos(args.task, args.backend, n, seed, args.out,
-                       progress=lambda r: bar.update(int(r["success"])), **opts)
+    res = record_demos(
+        args.task,
+        args.backend,
+        n,
+        seed,
+        args.out,
+        progress=lambda r: bar.update(int(r["success"])),
+        **opts,
+    )
     bar.close()
-    _print(res, args.json, lambda r: [
-        f"wrote {r['records']} records from {r['episodes']} episodes "
-        f"({r['successful_episodes']} successful) to {r['out']}"])
+    _print(
+        res,
+        args.json,
+        lambda r: [
+            f"wrote {r['records']} records from {r['episodes']} episodes "
+            f"({r['successful_episodes']} successful) to {r['out']}"
+        ],
+    )
     return 0
 
 
@@ -145,49 +187,71 @@ def cmd_bench(args) -> int:
     def lines(r):
         yield f"{'task':20} {'backend':9} {'episodes/s':>10} {'fps low':>9} {'fps high':>9}"
         for row in r["results"]:
-            yield (f"{row['task']:20} {row['backend']:9} {row['oracle_episodes_per_s']:10.2f} "
-                   f"{row['frames_per_s_low']:9.1f} {row['frames_per_s_high']:9.1f}")
+            yield (
+                f"{row['task']:20} {row['backend']:9} {row['oracle_episodes_per_s']:10.2f} "
+                f"{row['frames_per_s_low']:9.1f} {row['frames_per_s_high']:9.1f}"
+            )
+
     _print(res, args.json, lines)
     return 0
 
 
 def register(commands, bench) -> None:
-    sim = commands.add_parser("sim", help="simulated tasks: check the oracle",
-                              description="Simulated tasks on pybullet and MuJoCo.")
+    sim = commands.add_parser(
+        "sim",
+        help="simulated tasks: check the oracle",
+        description="Simulated tasks on pybullet and MuJoCo.",
+    )
     sim_cmds = sim.add_subparsers(dest="sim", metavar="SUBCOMMAND")
     sim.set_defaults(handler=lambda args: sim.print_help() or 2)
     check = sim_cmds.add_parser(
-        "check", help="run the oracle for N seeded episodes: success rate and mean reward",
+        "check",
+        help="run the oracle for N seeded episodes: success rate and mean reward",
         description="Run the oracle on seeds S..S+N-1 and print its success rate and mean "
-                    "reward (place-red-in-green: 1 on success; sweeping-piles: final fraction "
-                    "of cubes in the zone).")
+        "reward (place-red-in-green: 1 on success; sweeping-piles: final fraction "
+        "of cubes in the zone).",
+    )
     _add_common(check)
     check.add_argument("--episodes", default="50", metavar="N", help="episodes (default 50)")
     check.set_defaults(handler=cmd_check)
 
     demos = commands.add_parser(
-        "demos", help="record oracle demonstrations into an MCAP file",
+        "demos",
+        help="record oracle demonstrations into an MCAP file",
         description="Run the oracle on seeds S, S+1, ... until N episodes succeeded and record "
-                    "every observation/action (failed episodes flagged, skipped by the reader) "
-                    "into MCAP: low/high-res RGB, height maps, action, imgTreal, task, seed. "
-                    "Read back with c3dm.sim.read_demos(path) -> DemoSet.")
+        "every observation/action (failed episodes flagged, skipped by the reader) "
+        "into MCAP: low/high-res RGB, height maps, action, imgTreal, task, seed. "
+        "Read back with c3dm.sim.read_demos(path) -> DemoSet.",
+    )
     _add_common(demos)
     demos.add_argument("--n", required=True, metavar="N", help="successful episodes to record")
     demos.add_argument("--out", required=True, metavar="FILE.mcap", help="output file")
     demos.set_defaults(handler=cmd_demos)
 
     b = bench.add_parser(
-        "sim", help="oracle episodes/s and rendered frames/s per task and backend",
+        "sim",
+        help="oracle episodes/s and rendered frames/s per task and backend",
         description="Oracle episodes per second and rendered frames per second at low and "
-                    "high resolution, per task and backend, in one run.")
-    b.add_argument("--task", action="append", metavar="TASK",
-                   help="task to include (repeatable; default all)")
-    b.add_argument("--backend", action="append", metavar="BACKEND",
-                   help="backend to include (repeatable; default both)")
-    b.add_argument("--episodes", default="2", metavar="N",
-                   help="oracle episodes per task and backend (default 2)")
-    b.add_argument("--frames", default="20", metavar="F",
-                   help="frames rendered per resolution (default 20)")
+        "high resolution, per task and backend, in one run.",
+    )
+    b.add_argument(
+        "--task", action="append", metavar="TASK", help="task to include (repeatable; default all)"
+    )
+    b.add_argument(
+        "--backend",
+        action="append",
+        metavar="BACKEND",
+        help="backend to include (repeatable; default both)",
+    )
+    b.add_argument(
+        "--episodes",
+        default="2",
+        metavar="N",
+        help="oracle episodes per task and backend (default 2)",
+    )
+    b.add_argument(
+        "--frames", default="20", metavar="F", help="frames rendered per resolution (default 20)"
+    )
     b.add_argument("--image-size", default="64", metavar="PX", help="low-res side (default 64)")
     b.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     b.set_defaults(handler=cmd_bench)

@@ -37,36 +37,54 @@ FORMAT = "c3dm-demos/1"
 FRAME_ID = "table"
 
 DEMO_SCHEMA = {
-    "title": "c3dm.Demo", "type": "object",
+    "title": "c3dm.Demo",
+    "type": "object",
     "properties": {
-        "index": {"type": "integer"}, "episode": {"type": "integer"},
-        "step": {"type": "integer"}, "seed": {"type": "integer"},
-        "task": {"type": "string"}, "backend": {"type": "string"},
+        "index": {"type": "integer"},
+        "episode": {"type": "integer"},
+        "step": {"type": "integer"},
+        "seed": {"type": "integer"},
+        "task": {"type": "string"},
+        "backend": {"type": "string"},
         "action": {"type": "array", "items": {"type": "number"}, "minItems": 12, "maxItems": 12},
         "action_fields": {"type": "array", "items": {"type": "string"}},
         "img_T_real": {"type": "array", "items": {"type": "array", "items": {"type": "number"}}},
-        "hr_factor": {"type": "integer"}, "episode_score": {"type": "number"},
+        "hr_factor": {"type": "integer"},
+        "episode_score": {"type": "number"},
         "oracle_success": {"type": "boolean"},
     },
 }
-_TIME = {"type": "object", "properties": {"sec": {"type": "integer"},
-                                          "nsec": {"type": "integer"}}}
+_TIME = {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}}
 COMPRESSED_IMAGE_SCHEMA = {
-    "title": "foxglove.CompressedImage", "type": "object",
-    "properties": {"timestamp": _TIME, "frame_id": {"type": "string"},
-                   "data": {"type": "string", "contentEncoding": "base64"},
-                   "format": {"type": "string"}},
+    "title": "foxglove.CompressedImage",
+    "type": "object",
+    "properties": {
+        "timestamp": _TIME,
+        "frame_id": {"type": "string"},
+        "data": {"type": "string", "contentEncoding": "base64"},
+        "format": {"type": "string"},
+    },
 }
 RAW_IMAGE_SCHEMA = {
-    "title": "foxglove.RawImage", "type": "object",
-    "properties": {"timestamp": _TIME, "frame_id": {"type": "string"},
-                   "width": {"type": "integer"}, "height": {"type": "integer"},
-                   "encoding": {"type": "string"}, "step": {"type": "integer"},
-                   "data": {"type": "string", "contentEncoding": "base64"}},
+    "title": "foxglove.RawImage",
+    "type": "object",
+    "properties": {
+        "timestamp": _TIME,
+        "frame_id": {"type": "string"},
+        "width": {"type": "integer"},
+        "height": {"type": "integer"},
+        "encoding": {"type": "string"},
+        "step": {"type": "integer"},
+        "data": {"type": "string", "contentEncoding": "base64"},
+    },
 }
-TOPICS = {"/c3dm/demo": "c3dm.Demo", "/camera/rgb": "foxglove.CompressedImage",
-          "/camera/rgb_hr": "foxglove.CompressedImage", "/camera/depth": "foxglove.RawImage",
-          "/camera/depth_hr": "foxglove.RawImage"}
+TOPICS = {
+    "/c3dm/demo": "c3dm.Demo",
+    "/camera/rgb": "foxglove.CompressedImage",
+    "/camera/rgb_hr": "foxglove.CompressedImage",
+    "/camera/depth": "foxglove.RawImage",
+    "/camera/depth_hr": "foxglove.RawImage",
+}
 
 
 def _png(rgb: np.ndarray) -> str:
@@ -95,7 +113,8 @@ class DemoWriter:
         schemas = {}
         for sch in (DEMO_SCHEMA, COMPRESSED_IMAGE_SCHEMA, RAW_IMAGE_SCHEMA):
             schemas[sch["title"]] = self._w.register_schema(
-                sch["title"], "jsonschema", json.dumps(sch).encode())
+                sch["title"], "jsonschema", json.dumps(sch).encode()
+            )
         self._ch = {t: self._w.register_channel(t, "json", schemas[s]) for t, s in TOPICS.items()}
         self.meta = dict(meta)
         self.count = 0
@@ -103,24 +122,59 @@ class DemoWriter:
     def _put(self, topic: str, msg: dict, t_ns: int) -> None:
         self._w.add_message(self._ch[topic], t_ns, json.dumps(msg).encode(), t_ns, self.count)
 
-    def add(self, obs: dict, action: np.ndarray, *, episode: int, step: int, seed: int,
-            score: float, oracle_success: bool, frame: ImageFrame) -> None:
+    def add(
+        self,
+        obs: dict,
+        action: np.ndarray,
+        *,
+        episode: int,
+        step: int,
+        seed: int,
+        score: float,
+        oracle_success: bool,
+        frame: ImageFrame,
+    ) -> None:
         t_ns = self.count * 1_000_000_000
         stamp = {"sec": self.count, "nsec": 0}
-        self._put("/c3dm/demo", {
-            "index": self.count, "episode": episode, "step": step, "seed": seed,
-            "task": self.meta["task"], "backend": self.meta["backend"],
-            "action": [float(v) for v in action], "action_fields": list(ACTION_FIELDS),
-            "img_T_real": [list(r) for r in frame.img_T_real], "hr_factor": frame.hr_factor,
-            "episode_score": float(score), "oracle_success": bool(oracle_success)}, t_ns)
+        self._put(
+            "/c3dm/demo",
+            {
+                "index": self.count,
+                "episode": episode,
+                "step": step,
+                "seed": seed,
+                "task": self.meta["task"],
+                "backend": self.meta["backend"],
+                "action": [float(v) for v in action],
+                "action_fields": list(ACTION_FIELDS),
+                "img_T_real": [list(r) for r in frame.img_T_real],
+                "hr_factor": frame.hr_factor,
+                "episode_score": float(score),
+                "oracle_success": bool(oracle_success),
+            },
+            t_ns,
+        )
         for topic, key in (("/camera/rgb", "image"), ("/camera/rgb_hr", "image_hr")):
-            self._put(topic, {"timestamp": stamp, "frame_id": FRAME_ID,
-                              "data": _png(obs[key]), "format": "png"}, t_ns)
+            self._put(
+                topic,
+                {"timestamp": stamp, "frame_id": FRAME_ID, "data": _png(obs[key]), "format": "png"},
+                t_ns,
+            )
         for topic, key in (("/camera/depth", "depth"), ("/camera/depth_hr", "depth_hr")):
             d = np.ascontiguousarray(obs[key][..., 0], "<f4")
-            self._put(topic, {"timestamp": stamp, "frame_id": FRAME_ID, "width": d.shape[1],
-                              "height": d.shape[0], "encoding": "32FC1", "step": 4 * d.shape[1],
-                              "data": base64.b64encode(d.tobytes()).decode("ascii")}, t_ns)
+            self._put(
+                topic,
+                {
+                    "timestamp": stamp,
+                    "frame_id": FRAME_ID,
+                    "width": d.shape[1],
+                    "height": d.shape[0],
+                    "encoding": "32FC1",
+                    "step": 4 * d.shape[1],
+                    "data": base64.b64encode(d.tobytes()).decode("ascii"),
+                },
+                t_ns,
+            )
         self.count += 1
 
     def close(self) -> None:
@@ -136,8 +190,9 @@ class DemoWriter:
         self.close()
 
 
-def read_demos(path: str | Path, successful_only: bool = True,
-               observation: str | None = None) -> DemoSet:
+def read_demos(
+    path: str | Path, successful_only: bool = True, observation: str | None = None
+) -> DemoSet:
     """An MCAP file from :class:`DemoWriter` -> DemoSet (successful episodes only by default).
 
     ``observation`` picks ``"rgb"`` (uint8, C=3) or ``"depth"`` (float32 height map, C=1) for
@@ -172,8 +227,11 @@ def read_demos(path: str | Path, successful_only: bool = True,
         order = [r for r in order if r["demo"]["oracle_success"]]
     space = ActionSpace.from_dict(json.loads(meta["space"]))
     frame = ImageFrame.from_dict(json.loads(meta["frame"]))
-    lo, hi = ("/camera/rgb", "/camera/rgb_hr") if obs_kind == "rgb" else \
-        ("/camera/depth", "/camera/depth_hr")
+    lo, hi = (
+        ("/camera/rgb", "/camera/rgb_hr")
+        if obs_kind == "rgb"
+        else ("/camera/depth", "/camera/depth_hr")
+    )
     s, hs = frame.size, frame.hr_size
     c = 3 if obs_kind == "rgb" else 1
     dtype = np.uint8 if obs_kind == "rgb" else np.float32
@@ -181,31 +239,58 @@ def read_demos(path: str | Path, successful_only: bool = True,
     def stack(topic: str, n: int) -> np.ndarray:
         return np.stack([r[topic] for r in order]) if order else np.zeros((0, n, n, c), dtype)
 
-    info = {k: (json.loads(v) if k in ("options", "seeds", "seed", "count") else v)
-            for k, v in meta.items()
-            if k not in ("space", "frame")}
-    info.update(observation=obs_kind, successful_only=successful_only,
-                episodes=[r["demo"]["episode"] for r in order],
-                steps=[r["demo"]["step"] for r in order],
-                episode_seeds=[r["demo"]["seed"] for r in order])
+    info = {
+        k: (json.loads(v) if k in ("options", "seeds", "seed", "count") else v)
+        for k, v in meta.items()
+        if k not in ("space", "frame")
+    }
+    info.update(
+        observation=obs_kind,
+        successful_only=successful_only,
+        episodes=[r["demo"]["episode"] for r in order],
+        steps=[r["demo"]["step"] for r in order],
+        episode_seeds=[r["demo"]["seed"] for r in order],
+    )
     action = np.array([r["demo"]["action"] for r in order], np.float64).reshape(-1, 12)
     return DemoSet(stack(lo, s), stack(hi, hs), action, space, frame, info)
 
 
-def record_demos(task: str, backend: str, n: int, seed: int, out: str | Path,
-                 observation: str = "rgb", image_size: int = 64, hr_factor: int = 4,
-                 progress=None, **task_options) -> dict:
+def record_demos(
+    task: str,
+    backend: str,
+    n: int,
+    seed: int,
+    out: str | Path,
+    observation: str = "rgb",
+    image_size: int = 64,
+    hr_factor: int = 4,
+    progress=None,
+    **task_options,
+) -> dict:
     """Run the oracle on seeds ``seed, seed+1, ...`` until ``n`` episodes succeeded (at most
     ``max(2n, n+20)`` tries) and record every step of every episode, failed ones flagged.
     Returns a summary dict."""
     from c3dm.sim.check import run_episode
     from c3dm.sim.env import SimEnv
 
-    env = SimEnv(task=task, backend=backend, observation="rgb", image_size=image_size,
-                 hr_factor=hr_factor, **task_options)
-    meta = {"task": task, "backend": backend, "observation": observation, "seed": seed,
-            "options": env.task.options, "space": env.space.to_dict(),
-            "frame": env.frame.to_dict(), "primitive": env.task.primitive}
+    env = SimEnv(
+        task=task,
+        backend=backend,
+        observation="rgb",
+        image_size=image_size,
+        hr_factor=hr_factor,
+        **task_options,
+    )
+    meta = {
+        "task": task,
+        "backend": backend,
+        "observation": observation,
+        "seed": seed,
+        "options": env.task.options,
+        "space": env.space.to_dict(),
+        "frame": env.frame.to_dict(),
+        "primitive": env.task.primitive,
+    }
     ok = tried = rows = 0
     seeds = []
     try:
@@ -215,8 +300,16 @@ def record_demos(task: str, backend: str, n: int, seed: int, out: str | Path,
                 buf: list = []
                 res = run_episode(env, ep_seed, on_step=lambda o, a, e, buf=buf: buf.append((o, a)))
                 for step, (o, a) in enumerate(buf):
-                    writer.add(o, a, episode=tried, step=step, seed=ep_seed, score=res["score"],
-                               oracle_success=res["success"], frame=env.frame)
+                    writer.add(
+                        o,
+                        a,
+                        episode=tried,
+                        step=step,
+                        seed=ep_seed,
+                        score=res["score"],
+                        oracle_success=res["success"],
+                        frame=env.frame,
+                    )
                 rows += len(buf)
                 ok += int(res["success"])
                 seeds.append(ep_seed)
@@ -226,6 +319,13 @@ def record_demos(task: str, backend: str, n: int, seed: int, out: str | Path,
             writer.meta["seeds"] = seeds
     finally:
         env.close()
-    return {"out": str(out), "task": task, "backend": backend, "episodes": tried,
-            "successful_episodes": ok, "records": rows, "observation": observation,
-            "options": env.task.options}
+    return {
+        "out": str(out),
+        "task": task,
+        "backend": backend,
+        "episodes": tried,
+        "successful_episodes": ok,
+        "records": rows,
+        "observation": observation,
+        "options": env.task.options,
+    }

@@ -25,27 +25,32 @@ EFFECTORS = ("suction", "spatula")
 
 @dataclass(frozen=True)
 class MotionConfig:
-    hover: float = 0.1           # hover offset above pick/place poses (m)
-    speed: float = 1.0           # free-space speed (m/s)
+    hover: float = 0.1  # hover offset above pick/place poses (m)
+    speed: float = 1.0  # free-space speed (m/s)
     approach_speed: float = 0.25  # speed near contact and while pushing (m/s)
-    probe: float = 0.03          # how far below the pick pose suction keeps looking for contact
-    park_z: float = 0.25         # parked above the camera's clipping height (0.2 m): unseen
+    probe: float = 0.03  # how far below the pick pose suction keeps looking for contact
+    park_z: float = 0.25  # parked above the camera's clipping height (0.2 m): unseen
     park: tuple[float, float, float] = (0.5, 0.0, 0.25)  # where the effector starts
 
 
 def make_effector(kind: str, park=(0.5, 0.0, 0.25)) -> Body:
     if kind == "suction":
-        parts = (Part("cylinder", (0.009, 0.01), (0.0, 0.0, 0.01)),
-                 Part("cylinder", (0.005, 0.04), (0.0, 0.0, 0.06)))
+        parts = (
+            Part("cylinder", (0.009, 0.01), (0.0, 0.0, 0.01)),
+            Part("cylinder", (0.005, 0.04), (0.0, 0.0, 0.06)),
+        )
         mass = 0.3
     elif kind == "spatula":
-        parts = (Part("box", (0.004, 0.065, 0.015), (0.0, 0.0, 0.015)),
-                 Part("box", (0.004, 0.004, 0.04), (0.0, 0.0, 0.07)))
+        parts = (
+            Part("box", (0.004, 0.065, 0.015), (0.0, 0.0, 0.015)),
+            Part("box", (0.004, 0.004, 0.04), (0.0, 0.0, 0.07)),
+        )
         mass = 0.5
     else:
         raise ValueError(f"unknown effector {kind!r}; valid effectors: {', '.join(EFFECTORS)}")
-    return Body("effector", parts, COLORS["effector"], mass=mass, pos=tuple(park), tag=kind,
-                friction=0.5)
+    return Body(
+        "effector", parts, COLORS["effector"], mass=mass, pos=tuple(park), tag=kind, friction=0.5
+    )
 
 
 def _hover(pos: np.ndarray, cfg: MotionConfig) -> np.ndarray:
@@ -96,8 +101,12 @@ def pick_place(sim: Backend, action: np.ndarray, cfg: MotionConfig) -> dict:
     mv.to(_hover(pick_pos, cfg), pick_q)
     hit = mv.to(pick_pos, pick_q, cfg.approach_speed, stop_on_contact=True)
     if not hit:  # keep descending a little, like a real suction approach, until contact
-        hit = mv.to(pick_pos - np.array([0, 0, cfg.probe]), pick_q, cfg.approach_speed / 2,
-                    stop_on_contact=True)
+        hit = mv.to(
+            pick_pos - np.array([0, 0, cfg.probe]),
+            pick_q,
+            cfg.approach_speed / 2,
+            stop_on_contact=True,
+        )
     grasped = sim.attach()
     mv.to(_hover(pick_pos, cfg), pick_q)
     mv.to(_hover(place_pos, cfg), place_q)

@@ -22,8 +22,10 @@ from c3dm.sim.tasks import make_task
 from c3dm.sim.tasks.base import check_choice
 
 OBSERVATIONS = ("rgb", "depth")
-ENV_IDS = {"place-red-in-green": "c3dm/PlaceRedInGreen-v0",
-           "sweeping-piles": "c3dm/SweepingPiles-v0"}
+ENV_IDS = {
+    "place-red-in-green": "c3dm/PlaceRedInGreen-v0",
+    "sweeping-piles": "c3dm/SweepingPiles-v0",
+}
 MAX_HEIGHT = 1.0
 
 
@@ -38,10 +40,18 @@ def check_seed(seed) -> int | None:
 class SimEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
-    def __init__(self, task: str = "place-red-in-green", backend: str = "pybullet",
-                 observation: str = "rgb", image_size: int = 64, hr_factor: int = 4,
-                 max_steps: int | None = None, render_mode: str | None = None,
-                 motion: MotionConfig | None = None, **task_options) -> None:
+    def __init__(
+        self,
+        task: str = "place-red-in-green",
+        backend: str = "pybullet",
+        observation: str = "rgb",
+        image_size: int = 64,
+        hr_factor: int = 4,
+        max_steps: int | None = None,
+        render_mode: str | None = None,
+        motion: MotionConfig | None = None,
+        **task_options,
+    ) -> None:
         check_choice("observation", observation, OBSERVATIONS)
         check_backend(backend)
         if render_mode is not None:
@@ -57,14 +67,21 @@ class SimEnv(gym.Env):
         self.motion = motion or MotionConfig()
         self.sim = make_backend(backend, self.camera)
         s, hs = self.camera.size, self.camera.hr_size
-        img = (lambda n: gym.spaces.Box(0, 255, (n, n, 3), np.uint8)) if observation == "rgb" \
+        img = (
+            (lambda n: gym.spaces.Box(0, 255, (n, n, 3), np.uint8))
+            if observation == "rgb"
             else (lambda n: gym.spaces.Box(0.0, MAX_HEIGHT, (n, n, 1), np.float32))
+        )
         hmap = lambda n: gym.spaces.Box(0.0, MAX_HEIGHT, (n, n, 1), np.float32)  # noqa: E731
         self.observation_space = gym.spaces.Dict(
-            {"image": img(s), "image_hr": img(hs), "depth": hmap(s), "depth_hr": hmap(hs)})
-        self.action_space = gym.spaces.Box(np.asarray(self.space.low, np.float32),
-                                           np.asarray(self.space.high, np.float32),
-                                           (12,), np.float32)
+            {"image": img(s), "image_hr": img(hs), "depth": hmap(s), "depth_hr": hmap(hs)}
+        )
+        self.action_space = gym.spaces.Box(
+            np.asarray(self.space.low, np.float32),
+            np.asarray(self.space.high, np.float32),
+            (12,),
+            np.float32,
+        )
         self.steps, self.last_score, self.seed_used = 0, 0.0, None
         self._obs = None
 
@@ -98,8 +115,11 @@ class SimEnv(gym.Env):
         return self._obs, float(reward), terminated, truncated, self._info(**result)
 
     def render(self):
-        return None if self._obs is None or self.render_mode is None else \
-            self.sim.render(self.camera.hr_size)[0]
+        return (
+            None
+            if self._obs is None or self.render_mode is None
+            else self.sim.render(self.camera.hr_size)[0]
+        )
 
     def close(self) -> None:
         if self.sim is not None:
@@ -126,18 +146,27 @@ class SimEnv(gym.Env):
         depth, depth_hr = h[..., None].astype(np.float32), h_hr[..., None].astype(np.float32)
         if self.observation == "rgb":
             return {"image": rgb, "image_hr": rgb_hr, "depth": depth, "depth_hr": depth_hr}
-        return {"image": depth.copy(), "image_hr": depth_hr.copy(), "depth": depth,
-                "depth_hr": depth_hr}
+        return {
+            "image": depth.copy(),
+            "image_hr": depth_hr.copy(),
+            "depth": depth,
+            "depth_hr": depth_hr,
+        }
 
     def _info(self, **extra) -> dict:
         score = float(self.last_score)
-        return {"score": score, "success": bool(self.task.success(score)), "steps": self.steps,
-                **extra}
+        return {
+            "score": score,
+            "success": bool(self.task.success(score)),
+            "steps": self.steps,
+            **extra,
+        }
 
 
 def _factory(task: str):
     def make(**kwargs) -> SimEnv:
         return SimEnv(task=task, **kwargs)
+
     return make
 
 

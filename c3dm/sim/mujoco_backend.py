@@ -36,7 +36,8 @@ def _geoms(body: Body, role: str) -> str:
         out.append(
             f'<geom type="{pt.kind}" size="{_f(pt.size)}" pos="{_f(pt.pos)}" '
             f'quat="{_f(pt.quat)}" rgba="{_f(body.rgba)}" friction="{body.friction} 0.005 '
-            f'0.0001" contype="{contype}" conaffinity="{conaff}"{mass}/>')
+            f'0.0001" contype="{contype}" conaffinity="{conaff}"{mass}/>'
+        )
     return "".join(out)
 
 
@@ -56,16 +57,23 @@ class MujocoBackend(Backend):
             role = "visual" if not b.collide else ("table" if b.tag == "table" else "object")
             geoms = _geoms(b, role)
             if b.fixed:
-                bodies.append(f'<body name="{b.name}" pos="{_f(b.pos)}" quat="{_f(b.quat)}">'
-                              f'{geoms}</body>')
+                bodies.append(
+                    f'<body name="{b.name}" pos="{_f(b.pos)}" quat="{_f(b.quat)}">{geoms}</body>'
+                )
             else:
-                bodies.append(f'<body name="{b.name}" pos="{_f(b.pos)}" quat="{_f(b.quat)}">'
-                              f'<freejoint/>{geoms}</body>')
+                bodies.append(
+                    f'<body name="{b.name}" pos="{_f(b.pos)}" quat="{_f(b.quat)}">'
+                    f"<freejoint/>{geoms}</body>"
+                )
                 if effector.tag == "suction":
-                    welds.append(f'<weld name="attach_{b.name}" body1="effector" '
-                                 f'body2="{b.name}" active="false" solref="0.01 1"/>')
-        ee = (f'<body name="effector" mocap="true" pos="{_f(effector.pos)}" '
-              f'quat="{_f(effector.quat)}">{_geoms(effector, "effector")}</body>')
+                    welds.append(
+                        f'<weld name="attach_{b.name}" body1="effector" '
+                        f'body2="{b.name}" active="false" solref="0.01 1"/>'
+                    )
+        ee = (
+            f'<body name="effector" mocap="true" pos="{_f(effector.pos)}" '
+            f'quat="{_f(effector.quat)}">{_geoms(effector, "effector")}</body>'
+        )
         return f"""<mujoco model="c3dm">
 <compiler angle="radian" autolimits="true"/>
 <option timestep="{self.dt}" integrator="implicitfast" cone="elliptic" impratio="2"/>
@@ -88,10 +96,9 @@ class MujocoBackend(Backend):
         m = self.model
         self._bid = {m.body(i).name: i for i in range(m.nbody)}
         self._ee = self._bid["effector"]
-        self._free = {b.name: m.body_jntadr[self._bid[b.name]] for b in scene.bodies
-                      if not b.fixed}
+        self._free = {b.name: m.body_jntadr[self._bid[b.name]] for b in scene.bodies if not b.fixed}
         self._dynamic = np.array([self._bid[n] for n in self._free], int)
-        self._eq = {m.eq(i).name[len("attach_"):]: i for i in range(m.neq)}
+        self._eq = {m.eq(i).name[len("attach_") :]: i for i in range(m.neq)}
         self.set_effector_target(effector.pos, effector.quat)
         mujoco.mj_forward(m, self.data)
 
@@ -105,9 +112,9 @@ class MujocoBackend(Backend):
     def set_pose(self, name: str, pos, quat) -> None:
         j = self.model.jnt_qposadr[self._free[name]]
         dof = self.model.jnt_dofadr[self._free[name]]
-        self.data.qpos[j:j + 3] = pos
-        self.data.qpos[j + 3:j + 7] = np.asarray(quat) / np.linalg.norm(quat)
-        self.data.qvel[dof:dof + 6] = 0
+        self.data.qpos[j : j + 3] = pos
+        self.data.qpos[j + 3 : j + 7] = np.asarray(quat) / np.linalg.norm(quat)
+        self.data.qvel[dof : dof + 6] = 0
         mujoco.mj_forward(self.model, self.data)
 
     def _drive_effector(self, pos, quat) -> None:

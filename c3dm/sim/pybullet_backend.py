@@ -21,8 +21,12 @@ from c3dm.sim.camera import pybullet_height, pybullet_matrices
 from c3dm.sim.geometry import rotate
 from c3dm.sim.scene import Body, Scene
 
-_KIND = {"box": p.GEOM_BOX, "cylinder": p.GEOM_CYLINDER, "capsule": p.GEOM_CAPSULE,
-         "sphere": p.GEOM_SPHERE}
+_KIND = {
+    "box": p.GEOM_BOX,
+    "cylinder": p.GEOM_CYLINDER,
+    "capsule": p.GEOM_CAPSULE,
+    "sphere": p.GEOM_SPHERE,
+}
 CONTACT_TOLERANCE = 1e-3  # a contact point counts when the surfaces are within 1 mm
 
 
@@ -70,16 +74,20 @@ class PybulletBackend(Backend):
             shapeTypes=[_KIND[pt.kind] for pt in body.parts],
             radii=[pt.size[0] if pt.kind != "box" else 0.0 for pt in body.parts],
             halfExtents=[list(pt.size) if pt.kind == "box" else [0.0] * 3 for pt in body.parts],
-            lengths=[2 * pt.size[1] if pt.kind in ("cylinder", "capsule") else 0.0
-                     for pt in body.parts],
+            lengths=[
+                2 * pt.size[1] if pt.kind in ("cylinder", "capsule") else 0.0 for pt in body.parts
+            ],
         )
         pos = [list(np.asarray(pt.pos) - com) for pt in body.parts]
         orn = [_xyzw(pt.quat) for pt in body.parts]
-        vis = c.createVisualShapeArray(**kw, visualFramePositions=pos,
-                                       visualFrameOrientations=orn)
-        col = (c.createCollisionShapeArray(**kw, collisionFramePositions=pos,
-                                           collisionFrameOrientations=orn)
-               if body.collide else -1)
+        vis = c.createVisualShapeArray(**kw, visualFramePositions=pos, visualFrameOrientations=orn)
+        col = (
+            c.createCollisionShapeArray(
+                **kw, collisionFramePositions=pos, collisionFrameOrientations=orn
+            )
+            if body.collide
+            else -1
+        )
         cache[key] = (col, vis)
         return col, vis
 
@@ -91,16 +99,23 @@ class PybulletBackend(Backend):
         bid = c.createMultiBody(max(body.mass, 0.0), col, vis, list(start), _xyzw(body.quat))
         c.changeVisualShape(bid, -1, rgbaColor=list(body.rgba))
         if body.collide:
-            c.changeDynamics(bid, -1, lateralFriction=body.friction, restitution=0.0,
-                             linearDamping=0.04, angularDamping=0.04)
+            c.changeDynamics(
+                bid,
+                -1,
+                lateralFriction=body.friction,
+                restitution=0.0,
+                linearDamping=0.04,
+                angularDamping=0.04,
+            )
         self.ids[body.name], self.com[body.name], self.names[bid] = bid, com, body.name
         return bid
 
     def load(self, scene: Scene, effector: Body) -> None:
         c = self.client
         c.resetSimulation()
-        c.setPhysicsEngineParameter(fixedTimeStep=self.dt, numSolverIterations=20,
-                                    deterministicOverlappingPairs=1)
+        c.setPhysicsEngineParameter(
+            fixedTimeStep=self.dt, numSolverIterations=20, deterministicOverlappingPairs=1
+        )
         c.setGravity(0, 0, -9.81)
         self.scene, self.attached, self._suction = scene, None, None
         self.ids, self.com, self.names = {}, {}, {}
@@ -112,8 +127,9 @@ class PybulletBackend(Backend):
         for name in scene.names("table"):
             c.setCollisionFilterPair(ee, self.ids[name], -1, -1, 0)
         start = c.getBasePositionAndOrientation(ee)
-        self._drive = c.createConstraint(ee, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0],
-                                         list(-self.com["effector"]), start[0])
+        self._drive = c.createConstraint(
+            ee, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0], list(-self.com["effector"]), start[0]
+        )
         self.set_effector_target(effector.pos, effector.quat)
 
     # ---- state -------------------------------------------------------------------------------
@@ -133,13 +149,13 @@ class PybulletBackend(Backend):
         self.client.resetBaseVelocity(bid, [0, 0, 0], [0, 0, 0])
 
     def _drive_effector(self, pos, quat) -> None:
-        self.client.changeConstraint(self._drive, list(map(float, pos)), _xyzw(quat),
-                                     maxForce=2000)
+        self.client.changeConstraint(self._drive, list(map(float, pos)), _xyzw(quat), maxForce=2000)
 
     def effector_contacts(self) -> set[str]:
         pts = self.client.getContactPoints(bodyA=self.ids["effector"])
-        return {self.names[pt[2]] for pt in pts
-                if pt[2] in self.names and pt[8] <= CONTACT_TOLERANCE}
+        return {
+            self.names[pt[2]] for pt in pts if pt[2] in self.names and pt[8] <= CONTACT_TOLERANCE
+        }
 
     def _weld(self, name: str) -> None:
         c = self.client
@@ -148,8 +164,9 @@ class PybulletBackend(Backend):
         ob_pos, ob_orn = c.getBasePositionAndOrientation(obj)
         inv_pos, inv_orn = c.invertTransform(ee_pos, ee_orn)
         rel_pos, rel_orn = c.multiplyTransforms(inv_pos, inv_orn, ob_pos, ob_orn)
-        self._suction = c.createConstraint(ee, -1, obj, -1, p.JOINT_FIXED, [0, 0, 0], rel_pos,
-                                           [0, 0, 0], rel_orn, [0, 0, 0, 1])
+        self._suction = c.createConstraint(
+            ee, -1, obj, -1, p.JOINT_FIXED, [0, 0, 0], rel_pos, [0, 0, 0], rel_orn, [0, 0, 0, 1]
+        )
         c.changeConstraint(self._suction, maxForce=200)
 
     def _unweld(self) -> None:
@@ -158,15 +175,25 @@ class PybulletBackend(Backend):
             self._suction = None
 
     def max_speed(self) -> float:
-        speeds = [np.linalg.norm(self.client.getBaseVelocity(self.ids[b.name])[0])
-                  for b in self.scene.bodies if not b.fixed and b.collide]
+        speeds = [
+            np.linalg.norm(self.client.getBaseVelocity(self.ids[b.name])[0])
+            for b in self.scene.bodies
+            if not b.fixed and b.collide
+        ]
         return float(max(speeds, default=0.0))
 
     def render(self, size: int) -> tuple[np.ndarray, np.ndarray]:
         view, proj = pybullet_matrices(self.camera, size)
         _, _, rgba, depth, _ = self.client.getCameraImage(
-            size, size, view, proj, renderer=p.ER_TINY_RENDERER, shadow=0,
-            lightDirection=[0.2, 0.3, 1.0], flags=p.ER_NO_SEGMENTATION_MASK)
+            size,
+            size,
+            view,
+            proj,
+            renderer=p.ER_TINY_RENDERER,
+            shadow=0,
+            lightDirection=[0.2, 0.3, 1.0],
+            flags=p.ER_NO_SEGMENTATION_MASK,
+        )
         rgb = np.reshape(np.asarray(rgba, np.uint8), (size, size, 4))[..., :3].copy()
         height = pybullet_height(self.camera, np.reshape(np.asarray(depth), (size, size)))
         return rgb, height

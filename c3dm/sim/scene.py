@@ -154,18 +154,27 @@ class Scene:
 
 # ---- shape builders -------------------------------------------------------------------------
 
+
 def table(ws: Workspace) -> Body:
     half = ws.side  # the table is twice the workspace, so the camera only ever sees table
-    return Body("table", (Part("box", (half, half, 0.025)),), COLORS["table"], mass=0.0,
-                pos=(ws.centre[0], ws.centre[1], -0.025), friction=0.6, tag="table")
+    return Body(
+        "table",
+        (Part("box", (half, half, 0.025)),),
+        COLORS["table"],
+        mass=0.0,
+        pos=(ws.centre[0], ws.centre[1], -0.025),
+        friction=0.6,
+        tag="table",
+    )
 
 
 def box_parts(hx: float, hy: float, hz: float) -> tuple[Part, ...]:
     return (Part("box", (hx, hy, hz), (0.0, 0.0, hz)),)
 
 
-def bowl_parts(radius: float = 0.07, height: float = 0.03, wall: float = 0.008,
-               n_walls: int = 12) -> tuple[Part, ...]:
+def bowl_parts(
+    radius: float = 0.07, height: float = 0.03, wall: float = 0.008, n_walls: int = 12
+) -> tuple[Part, ...]:
     """A bowl as a compound: a thin floor disc and a ring of wall boxes (origin on the floor)."""
     floor = 0.004
     parts = [Part("cylinder", (radius, floor / 2), (0.0, 0.0, floor / 2))]
@@ -173,45 +182,63 @@ def bowl_parts(radius: float = 0.07, height: float = 0.03, wall: float = 0.008,
     half_len = r_mid * math.tan(math.pi / n_walls) + wall / 2
     for k in range(n_walls):
         a = 2 * math.pi * k / n_walls
-        parts.append(Part("box", (wall / 2, half_len, height / 2),
-                          (r_mid * math.cos(a), r_mid * math.sin(a), height / 2),
-                          tuple(axis_quat("z", a))))
+        parts.append(
+            Part(
+                "box",
+                (wall / 2, half_len, height / 2),
+                (r_mid * math.cos(a), r_mid * math.sin(a), height / 2),
+                tuple(axis_quat("z", a)),
+            )
+        )
     return tuple(parts)
 
 
 def l_parts(arm: float = 0.05, width: float = 0.015, height: float = 0.02) -> tuple[Part, ...]:
     h = height / 2
-    return (Part("box", (arm / 2, width / 2, h), (0.0, 0.0, h)),
-            Part("box", (width / 2, arm / 2, h), (-arm / 2 + width / 2, arm / 2 - width / 2, h)))
+    return (
+        Part("box", (arm / 2, width / 2, h), (0.0, 0.0, h)),
+        Part("box", (width / 2, arm / 2, h), (-arm / 2 + width / 2, arm / 2 - width / 2, h)),
+    )
 
 
-def u_parts(base: float = 0.06, arm: float = 0.04, width: float = 0.012,
-            height: float = 0.02) -> tuple[Part, ...]:
+def u_parts(
+    base: float = 0.06, arm: float = 0.04, width: float = 0.012, height: float = 0.02
+) -> tuple[Part, ...]:
     h = height / 2
     y_arm = arm / 2 - width / 2
-    return (Part("box", (base / 2, width / 2, h), (0.0, 0.0, h)),
-            Part("box", (width / 2, arm / 2, h), (-base / 2 + width / 2, y_arm, h)),
-            Part("box", (width / 2, arm / 2, h), (base / 2 - width / 2, y_arm, h)))
+    return (
+        Part("box", (base / 2, width / 2, h), (0.0, 0.0, h)),
+        Part("box", (width / 2, arm / 2, h), (-base / 2 + width / 2, y_arm, h)),
+        Part("box", (width / 2, arm / 2, h), (base / 2 - width / 2, y_arm, h)),
+    )
 
 
 def lying_parts(kind: str, radius: float, half_length: float) -> tuple[Part, ...]:
     """A cylinder or capsule lying on the table along the body's x axis."""
-    return (Part(kind, (radius, half_length), (0.0, 0.0, radius),
-                 tuple(axis_quat("y", math.pi / 2))),)
+    return (
+        Part(kind, (radius, half_length), (0.0, 0.0, radius), tuple(axis_quat("y", math.pi / 2))),
+    )
 
 
 def square_outline(side: float, line: float = 0.004, height: float = 0.0005) -> tuple[Part, ...]:
     """Four thin strips forming a square outline of outer side ``side`` (a visual marker)."""
     s, h = side / 2, height / 2
-    return (Part("box", (s, line / 2, h), (0.0, s - line / 2, h)),
-            Part("box", (s, line / 2, h), (0.0, -s + line / 2, h)),
-            Part("box", (line / 2, s, h), (s - line / 2, 0.0, h)),
-            Part("box", (line / 2, s, h), (-s + line / 2, 0.0, h)))
+    return (
+        Part("box", (s, line / 2, h), (0.0, s - line / 2, h)),
+        Part("box", (s, line / 2, h), (0.0, -s + line / 2, h)),
+        Part("box", (line / 2, s, h), (s - line / 2, 0.0, h)),
+        Part("box", (line / 2, s, h), (-s + line / 2, 0.0, h)),
+    )
 
 
-def sample_xy(rng: np.random.Generator, ws: Workspace, radius: float,
-              placed: list[tuple[float, float, float]], margin: float = 0.01,
-              tries: int = 200) -> tuple[float, float] | None:
+def sample_xy(
+    rng: np.random.Generator,
+    ws: Workspace,
+    radius: float,
+    placed: list[tuple[float, float, float]],
+    margin: float = 0.01,
+    tries: int = 200,
+) -> tuple[float, float] | None:
     """A position whose disc of ``radius`` stays in the workspace and clear of ``placed`` discs
     (``(x, y, r)``); None when none was found in ``tries`` draws."""
     (x0, x1), (y0, y1) = ws.x_range, ws.y_range

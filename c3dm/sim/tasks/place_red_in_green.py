@@ -39,8 +39,8 @@ from c3dm.sim.scene import (
 from c3dm.sim.tasks.base import Task, check_choice
 
 DISTRACTOR_SETS = ("seen", "unseen", "mix", "none")
-BLOCK = 0.04          # block edge (m)
-BOWL_RADIUS = 0.07    # outer radius; inner radius 0.062
+BLOCK = 0.04  # block edge (m)
+BOWL_RADIUS = 0.07  # outer radius; inner radius 0.062
 BOWL_HEIGHT = 0.03
 SUCCESS_RADIUS = 0.04  # block centre within 4 cm of the bowl centre (horizontal)
 YAW_PERIOD = math.pi / 2
@@ -92,14 +92,29 @@ class PlaceRedInGreen(Task):
         if unseen:
             colour = UNSEEN_COLORS[int(rng.integers(len(UNSEEN_COLORS)))]
             kind, parts = _unseen_shape(rng)
-            return Body(f"distractor_{i}", parts, COLORS[colour], mass=0.05,
-                        tag=f"distractor:{kind}:{colour}")
+            return Body(
+                f"distractor_{i}",
+                parts,
+                COLORS[colour],
+                mass=0.05,
+                tag=f"distractor:{kind}:{colour}",
+            )
         colour = SEEN_COLORS[int(rng.integers(len(SEEN_COLORS)))]
         if rng.random() < 0.35:
-            return Body(f"distractor_{i}", bowl_parts(BOWL_RADIUS, BOWL_HEIGHT), COLORS[colour],
-                        mass=0.3, tag=f"distractor:bowl:{colour}")
-        return Body(f"distractor_{i}", box_parts(BLOCK / 2, BLOCK / 2, BLOCK / 2), COLORS[colour],
-                    mass=0.05, tag=f"distractor:block:{colour}")
+            return Body(
+                f"distractor_{i}",
+                bowl_parts(BOWL_RADIUS, BOWL_HEIGHT),
+                COLORS[colour],
+                mass=0.3,
+                tag=f"distractor:bowl:{colour}",
+            )
+        return Body(
+            f"distractor_{i}",
+            box_parts(BLOCK / 2, BLOCK / 2, BLOCK / 2),
+            COLORS[colour],
+            mass=0.05,
+            tag=f"distractor:block:{colour}",
+        )
 
     def sample_scene(self, rng: np.random.Generator) -> Scene:
         ws = self.workspace
@@ -117,10 +132,24 @@ class PlaceRedInGreen(Task):
             scene.bodies.append(body)
             return True
 
-        put(Body("green_bowl", bowl_parts(BOWL_RADIUS, BOWL_HEIGHT), COLORS["green"], mass=0.3,
-                 tag="bowl"))
-        put(Body("red_block", box_parts(BLOCK / 2, BLOCK / 2, BLOCK / 2), COLORS["red"],
-                 mass=0.05, tag="block"))
+        put(
+            Body(
+                "green_bowl",
+                bowl_parts(BOWL_RADIUS, BOWL_HEIGHT),
+                COLORS["green"],
+                mass=0.3,
+                tag="bowl",
+            )
+        )
+        put(
+            Body(
+                "red_block",
+                box_parts(BLOCK / 2, BLOCK / 2, BLOCK / 2),
+                COLORS["red"],
+                mass=0.05,
+                tag="block",
+            )
+        )
         lo, hi = self.n_distractors
         n = 0 if self.distractors == "none" else int(rng.integers(lo, hi + 1))
         for i in range(n):
@@ -136,8 +165,9 @@ class PlaceRedInGreen(Task):
         yaw = wrap_angle(yaw_of(bq), YAW_PERIOD)
         top = bpos[2] + BLOCK
         place_z = gpos[2] + 0.004 + BLOCK + 0.012
-        return np.array([bpos[0], bpos[1], top, yaw, 0.0, 0.0,
-                         gpos[0], gpos[1], place_z, yaw, 0.0, 0.0])
+        return np.array(
+            [bpos[0], bpos[1], top, yaw, 0.0, 0.0, gpos[0], gpos[1], place_z, yaw, 0.0, 0.0]
+        )
 
     def score(self, sim: Backend) -> float:
         return 1.0 if self.block_in_bowl(sim) else 0.0
@@ -153,4 +183,3 @@ class PlaceRedInGreen(Task):
         near = math.hypot(centre[0] - gpos[0], centre[1] - gpos[1]) <= SUCCESS_RADIUS
         low = centre[2] - gpos[2] < BOWL_HEIGHT  # below the rim, i.e. in, not on top of, it
         return bool(near and low)
-

@@ -61,10 +61,16 @@ class SweepingPiles(Task):
             pile = rng.uniform([x0 + m, y0 + m], [x1 - m, y1 - m])
             if np.linalg.norm(pile - zone_xy) > 0.18:
                 break
-        zone = Body("zone", square_outline(ZONE), COLORS["zone"], mass=0.0, collide=False,
-                    pos=(float(zone_xy[0]), float(zone_xy[1]), 0.0),
-                    quat=tuple(axis_quat("z", float(rng.uniform(-math.pi, math.pi)))),
-                    tag="zone")
+        zone = Body(
+            "zone",
+            square_outline(ZONE),
+            COLORS["zone"],
+            mass=0.0,
+            collide=False,
+            pos=(float(zone_xy[0]), float(zone_xy[1]), 0.0),
+            quat=tuple(axis_quat("z", float(rng.uniform(-math.pi, math.pi)))),
+            tag="zone",
+        )
         scene = Scene(ws, [table(ws), zone])
         pts: list[np.ndarray] = []
         min_d = CUBE * 1.45
@@ -74,11 +80,18 @@ class SweepingPiles(Task):
             if all(np.linalg.norm(xy - q) >= min_d for q in pts):
                 pts.append(xy)
         for i, xy in enumerate(pts):
-            scene.bodies.append(Body(
-                f"cube_{i}", box_parts(CUBE / 2, CUBE / 2, CUBE / 2), COLORS["blue"], mass=0.01,
-                pos=(float(xy[0]), float(xy[1]), 0.0),
-                quat=tuple(axis_quat("z", float(rng.uniform(-math.pi, math.pi)))),
-                friction=0.5, tag="cube"))
+            scene.bodies.append(
+                Body(
+                    f"cube_{i}",
+                    box_parts(CUBE / 2, CUBE / 2, CUBE / 2),
+                    COLORS["blue"],
+                    mass=0.01,
+                    pos=(float(xy[0]), float(xy[1]), 0.0),
+                    quat=tuple(axis_quat("z", float(rng.uniform(-math.pi, math.pi)))),
+                    friction=0.5,
+                    tag="cube",
+                )
+            )
         self.scene = scene
         return scene
 
@@ -93,8 +106,7 @@ class SweepingPiles(Task):
     def inside(self, xy: np.ndarray, shrink: float = 0.0) -> np.ndarray:
         centre, q = self._zone()
         d = np.asarray(xy) - centre
-        local = np.stack([rotate(quat_conj(q), (v[0], v[1], 0.0))[:2] for v in d]) if len(d) \
-            else d
+        local = np.stack([rotate(quat_conj(q), (v[0], v[1], 0.0))[:2] for v in d]) if len(d) else d
         return np.all(np.abs(local) < ZONE / 2 - shrink, axis=-1)
 
     def score(self, sim: Backend) -> float:
@@ -136,5 +148,6 @@ class SweepingPiles(Task):
         start = np.clip(centre + start_along * d, [x0, y0], [x1, y1])
         end = centre - 0.03 * d
         yaw = wrap_angle(math.atan2(d[1], d[0]), math.pi)
-        return np.array([start[0], start[1], PUSH_Z, yaw, 0.0, 0.0,
-                         end[0], end[1], PUSH_Z, yaw, 0.0, 0.0])
+        return np.array(
+            [start[0], start[1], PUSH_Z, yaw, 0.0, 0.0, end[0], end[1], PUSH_Z, yaw, 0.0, 0.0]
+        )

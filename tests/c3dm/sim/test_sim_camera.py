@@ -17,8 +17,14 @@ POS = (0.43, 0.07)
 def _render(backend: str, size: int, yaw: float = 0.0):
     cam = Camera(WS, size, 4)
     sim = make_backend(backend, cam)
-    box = Body("box", box_parts(*BOX), (0.9, 0.1, 0.1, 1), mass=0.0, pos=(*POS, 0.0),
-               quat=tuple(axis_quat("z", yaw)))
+    box = Body(
+        "box",
+        box_parts(*BOX),
+        (0.9, 0.1, 0.1, 1),
+        mass=0.0,
+        pos=(*POS, 0.0),
+        quat=tuple(axis_quat("z", yaw)),
+    )
     sim.load(Scene(WS, [table(WS), box]), make_effector("suction"))
     sim.step(1)
     rgb, height = sim.render(size)
@@ -55,14 +61,16 @@ def test_low_res_footprints_within_one_pixel_rotated():
     for backend in ("pybullet", "mujoco"):
         _, _, height = _render(backend, 64, yaw=0.6)
         rows, cols = np.nonzero(height > 0.025)
-        boxes.append(np.array([rows.min(), rows.max(), cols.min(), cols.max(),
-                               rows.mean(), cols.mean()]))
+        boxes.append(
+            np.array([rows.min(), rows.max(), cols.min(), cols.max(), rows.mean(), cols.mean()])
+        )
     assert np.all(np.abs(boxes[0][:4] - boxes[1][:4]) <= 1)
     assert np.all(np.abs(boxes[0][4:] - boxes[1][4:]) <= 0.5)
 
 
 def test_frame_matches_workspace_and_action_bounds():
     from c3dm.sim.tasks import TASKS, make_task
+
     for name in TASKS:
         task = make_task(name)
         frame = task.workspace.frame(64)

@@ -10,19 +10,41 @@ import pytest
 
 def _run(*args):
     env = {**os.environ, "MUJOCO_GL": "egl"}
-    return subprocess.run([sys.executable, "-m", "c3dm.cli", *args], capture_output=True,
-                          text=True, env=env, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "c3dm.cli", *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
 
 
-@pytest.mark.parametrize("args,valid", [
-    (["sim", "check", "--task", "stack"], "valid tasks: place-red-in-green, sweeping-piles"),
-    (["sim", "check", "--task", "sweeping-piles", "--backend", "gazebo"],
-     "valid backends: pybullet, mujoco"),
-    (["demos", "--task", "place-red-in-green", "--distractors", "odd", "--n", "1", "--out",
-      "x.mcap"], "valid distractor sets: seen, unseen, mix, none"),
-    (["sim", "check", "--task", "place-red-in-green", "--seed", "-2"], "valid seeds"),
-    (["bench", "sim", "--backend", "nope"], "valid backends"),
-])
+@pytest.mark.parametrize(
+    "args,valid",
+    [
+        (["sim", "check", "--task", "stack"], "valid tasks: place-red-in-green, sweeping-piles"),
+        (
+            ["sim", "check", "--task", "sweeping-piles", "--backend", "gazebo"],
+            "valid backends: pybullet, mujoco",
+        ),
+        (
+            [
+                "demos",
+                "--task",
+                "place-red-in-green",
+                "--distractors",
+                "odd",
+                "--n",
+                "1",
+                "--out",
+                "x.mcap",
+            ],
+            "valid distractor sets: seen, unseen, mix, none",
+        ),
+        (["sim", "check", "--task", "place-red-in-green", "--seed", "-2"], "valid seeds"),
+        (["bench", "sim", "--backend", "nope"], "valid backends"),
+    ],
+)
 def test_bad_input_one_line_exit_2(args, valid):
     r = _run(*args)
     assert r.returncode == 2
@@ -31,18 +53,42 @@ def test_bad_input_one_line_exit_2(args, valid):
 
 
 def test_check_demos_and_bench_json(tmp_path):
-    r = _run("sim", "check", "--task", "place-red-in-green", "--backend", "mujoco",
-             "--episodes", "2", "--image-size", "16", "--json")
+    r = _run(
+        "sim",
+        "check",
+        "--task",
+        "place-red-in-green",
+        "--backend",
+        "mujoco",
+        "--episodes",
+        "2",
+        "--image-size",
+        "16",
+        "--json",
+    )
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
     assert res["success_rate"] == 1.0 and res["episodes"] == 2
     out = tmp_path / "d.mcap"
-    r = _run("demos", "--task", "place-red-in-green", "--backend", "pybullet", "--n", "1",
-             "--image-size", "16", "--out", str(out), "--json")
+    r = _run(
+        "demos",
+        "--task",
+        "place-red-in-green",
+        "--backend",
+        "pybullet",
+        "--n",
+        "1",
+        "--image-size",
+        "16",
+        "--out",
+        str(out),
+        "--json",
+    )
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["successful_episodes"] == 1 and out.is_file()
-    r = _run("bench", "sim", "--task", "place-red-in-green", "--episodes", "1", "--frames", "2",
-             "--json")
+    r = _run(
+        "bench", "sim", "--task", "place-red-in-green", "--episodes", "1", "--frames", "2", "--json"
+    )
     assert r.returncode == 0, r.stderr
     rows = json.loads(r.stdout)["results"]
     assert {row["backend"] for row in rows} == {"pybullet", "mujoco"}

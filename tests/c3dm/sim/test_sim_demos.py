@@ -12,17 +12,34 @@ def test_mcap_round_trip_identical(tmp_path):
     frame, space = task.workspace.frame(16, 4), task.space
     rng = np.random.default_rng(0)
     written = []
-    meta = {"task": task.name, "backend": "pybullet", "observation": "rgb", "seed": 0,
-            "options": task.options, "space": space.to_dict(), "frame": frame.to_dict()}
+    meta = {
+        "task": task.name,
+        "backend": "pybullet",
+        "observation": "rgb",
+        "seed": 0,
+        "options": task.options,
+        "space": space.to_dict(),
+        "frame": frame.to_dict(),
+    }
     with DemoWriter(tmp_path / "x.mcap", meta) as w:
         for i in range(3):
-            obs = {"image": rng.integers(0, 256, (16, 16, 3), dtype=np.uint8),
-                   "image_hr": rng.integers(0, 256, (64, 64, 3), dtype=np.uint8),
-                   "depth": rng.random((16, 16, 1), dtype=np.float32),
-                   "depth_hr": rng.random((64, 64, 1), dtype=np.float32)}
+            obs = {
+                "image": rng.integers(0, 256, (16, 16, 3), dtype=np.uint8),
+                "image_hr": rng.integers(0, 256, (64, 64, 3), dtype=np.uint8),
+                "depth": rng.random((16, 16, 1), dtype=np.float32),
+                "depth_hr": rng.random((64, 64, 1), dtype=np.float32),
+            }
             action = rng.normal(size=12)
-            w.add(obs, action, episode=i, step=0, seed=i, score=float(i != 1),
-                  oracle_success=i != 1, frame=frame)
+            w.add(
+                obs,
+                action,
+                episode=i,
+                step=0,
+                seed=i,
+                score=float(i != 1),
+                oracle_success=i != 1,
+                frame=frame,
+            )
             written.append((obs, action))
     every = read_demos(tmp_path / "x.mcap", successful_only=False)
     assert isinstance(every, DemoSet) and len(every) == 3
@@ -41,8 +58,9 @@ def test_mcap_round_trip_identical(tmp_path):
 
 def test_record_and_read(tmp_path):
     out = tmp_path / "d.mcap"
-    res = record_demos("place-red-in-green", "mujoco", 2, 5, out, image_size=16,
-                       distractors="unseen")
+    res = record_demos(
+        "place-red-in-green", "mujoco", 2, 5, out, image_size=16, distractors="unseen"
+    )
     assert res["successful_episodes"] == 2
     ds = read_demos(out)
     assert ds.image.shape == (2, 16, 16, 3) and ds.image_hr.shape == (2, 64, 64, 3)

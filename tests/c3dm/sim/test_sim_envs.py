@@ -9,8 +9,10 @@ import c3dm.sim  # noqa: F401  (registers the env ids)
 from c3dm.sim import make_env
 
 BACKENDS = ["pybullet", "mujoco"]
-SMALL = {"place-red-in-green": {"distractors": "seen", "n_distractors": (2, 3)},
-         "sweeping-piles": {"n_cubes": 8}}
+SMALL = {
+    "place-red-in-green": {"distractors": "seen", "n_distractors": (2, 3)},
+    "sweeping-piles": {"n_cubes": 8},
+}
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -41,8 +43,9 @@ def test_determinism_per_seed(backend):
             obs, _ = env.reset(seed=seed)
             action = env.oracle_action()
             obs2, reward, *_ = env.step(action)
-            outs.append((obs["image_hr"], action, obs2["depth_hr"], reward,
-                         env.sim.pose("red_block")[0]))
+            outs.append(
+                (obs["image_hr"], action, obs2["depth_hr"], reward, env.sim.pose("red_block")[0])
+            )
         a, b, c = outs
         for x, y in zip(a, b, strict=True):
             np.testing.assert_array_equal(x, y)
@@ -73,8 +76,13 @@ def test_success_test_in_and_off_bowl(backend):
         sim.settle(1.0)
         assert env.task.score(sim) == 1.0
         (x0, x1), (y0, y1) = env.task.workspace.x_range, env.task.workspace.y_range
-        off = np.array([x0 + 0.04 if bowl[0] > (x0 + x1) / 2 else x1 - 0.04,
-                        y0 + 0.04 if bowl[1] > (y0 + y1) / 2 else y1 - 0.04, 0.0])
+        off = np.array(
+            [
+                x0 + 0.04 if bowl[0] > (x0 + x1) / 2 else x1 - 0.04,
+                y0 + 0.04 if bowl[1] > (y0 + y1) / 2 else y1 - 0.04,
+                0.0,
+            ]
+        )
         sim.set_pose("red_block", off, q)
         sim.settle(1.0)
         assert env.task.score(sim) == 0.0

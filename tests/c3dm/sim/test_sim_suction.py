@@ -15,8 +15,9 @@ Q = np.array([1.0, 0.0, 0.0, 0.0])
 @pytest.mark.parametrize("backend", ["pybullet", "mujoco"])
 def test_suction_needs_contact_and_releases(backend):
     sim = make_backend(backend, Camera(WS, 16))
-    block = Body("block", box_parts(0.02, 0.02, 0.02), (1, 0, 0, 1), mass=0.05,
-                 pos=(0.5, 0.05, 0.0))
+    block = Body(
+        "block", box_parts(0.02, 0.02, 0.02), (1, 0, 0, 1), mass=0.05, pos=(0.5, 0.05, 0.0)
+    )
     sim.load(Scene(WS, [table(WS), block]), make_effector("suction"))
     sim.settle(0.3)
     mv = Mover(sim, MotionConfig())
