@@ -134,13 +134,12 @@ def sample_window(image_hr: torch.Tensor, background: torch.Tensor, c: torch.Ten
         theta = torch.linalg.inv(rot_grid.to(image_hr.dtype)) @ theta
     n = out_size * supersample
     grid = F.affine_grid(theta[:, :2], (b, 1, n, n), align_corners=False)
-    ones = torch.ones_like(image_hr[:, :1])
-    sampled = F.grid_sample(torch.cat([image_hr, ones], 1), grid, mode="bilinear",
-                            padding_mode="zeros", align_corners=False)
+    img = F.grid_sample(image_hr, grid, mode="bilinear", padding_mode="border",
+                        align_corners=False)
+    inside = (grid.abs() <= 1.0).all(-1, keepdim=True).permute(0, 3, 1, 2).to(img.dtype)
     if supersample > 1:
-        sampled = F.avg_pool2d(sampled, supersample)
-    img, cover = sampled[:, :-1], sampled[:, -1:]
-    return img + (1.0 - cover) * background[:, :, None, None]
+        img, inside = F.avg_pool2d(img, supersample), F.avg_pool2d(inside, supersample)
+    return img * inside + (1.0 - inside) * background[:, :, None, None]
 
 
 def apply_mask(image: torch.Tensor, background: torch.Tensor, c: torch.Tensor,

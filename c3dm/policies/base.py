@@ -92,10 +92,15 @@ def background_of(images: torch.Tensor) -> torch.Tensor:
 
 
 class DemoTensors:
-    """A DemoSet held as tensors once, so batches are cheap: uint8 kept as uint8."""
+    """A DemoSet held as tensors once, so batches are cheap (small sets as float, large as uint8)."""
+
+    FLOAT_LIMIT = 256 * 2**20  # keep float copies of the high-res images below this size
 
     def __init__(self, demos: DemoSet):
-        self.image_hr = torch.as_tensor(np.ascontiguousarray(demos.image_hr)).permute(0, 3, 1, 2)
+        hr = torch.as_tensor(np.ascontiguousarray(demos.image_hr)).permute(0, 3, 1, 2)
+        if hr.dtype == torch.uint8 and hr.numel() * 4 <= self.FLOAT_LIMIT:
+            hr = hr.float() / 255.0
+        self.image_hr = hr.contiguous()
         self.background = background_of(images_to_tensor(demos.image))
         self.action = torch.as_tensor(demos.space.normalize(demos.action), dtype=torch.float32)
 
