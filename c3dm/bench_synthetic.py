@@ -49,6 +49,7 @@ def register(commands, bench) -> None:
     p.add_argument("--seeds", type=int, nargs="+", default=[0],
                    help="training seeds (network init and batches); figures are medians")
     p.add_argument("--size", type=int, default=64, help="low-res image side in px (default 64)")
+    p.add_argument("--workers", type=int, help="parallel worker processes (default: the cores)")
     p.add_argument("--validation", action="store_true",
                    help="evaluate on the validation seeds instead of the held-out ones")
     p.set_defaults(handler=run)
@@ -60,6 +61,8 @@ def _check(args) -> None:
     for name in ("train", "eval", "batch", "timesteps"):
         if getattr(args, name) < 1:
             raise UsageError(f"--{name} must be >= 1, got {getattr(args, name)}")
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {args.workers}")
     if args.steps is not None and args.steps < 1:
         raise UsageError(f"--steps must be >= 1, got {args.steps}")
     if args.size < 16 or args.size % 16:
@@ -119,35 +122,51 @@ def summarise(per_seed: list[dict]) -> dict:
     return out
 
 
-def run(args) -> int:
-    _check(args)
-    from c3dm.synthetic import EVAL_SEED0, VALIDATION_SEED0, make_demos
+def _job(variant, seed, args, steps, seed0) -> tuple[str, int, dict]:
+    """One (method, seed) in a worker process with one thread."""
+    from c3dm.synthetic import make_demos
     from c3dm.train import set_threads
 
-    threads = set_threads()
+    set_threads(1)
+    train_set = make_demos(range(args.train), args.size)
+    eval_set = make_demos(range(seed0, seed0 + args.eval), args.size)
+    row = run_method(variant, train_set, eval_set, steps, args.batch, args.lr, args.timesteps,
+                     seed, progress=False)
+    return variant, seed, row
+
+
+def run(args) -> int:
+    _check(args)
+    import concurrent.futures as cf
+    import multiprocessing as mp
+    import os
+
+    from c3dm.synthetic import EVAL_SEED0, VALIDATION_SEED0
+
     methods = args.methods or (QUICK if args.quick else FULL)
     steps = args.steps or (QUICK_STEPS if args.quick else FULL_STEPS)
-    t_start = time.perf_counter()
-    train_set = make_demos(range(args.train), args.size)
     seed0 = VALIDATION_SEED0 if args.validation else EVAL_SEED0
-    eval_set = make_demos(range(seed0, seed0 + args.eval), args.size)
-    progress = sys.stderr.isatty()
-    results = {}
-    for variant in methods:
-        rows = []
-        for seed in args.seeds:
-            print(f"[bench] {variant} seed {seed}: training {steps} steps ...", file=sys.stderr,
-                  flush=True)
-            row = run_method(variant, train_set, eval_set, steps, args.batch, args.lr,
-                             args.timesteps, seed, progress)
-            print(f"[bench] {variant} seed {seed}: success {row['success']:.3f} "
-                  f"(pos {row['pos_success']:.3f}, yaw {row['yaw_success']:.3f}) "
-                  f"in {row['train_seconds']:.0f} s", file=sys.stderr, flush=True)
-            rows.append(row)
-        results[variant] = summarise(rows)
+    workers = args.workers or len(os.sched_getaffinity(0))
+    jobs = [(v, s) for v in methods for s in args.seeds]
+    t_start = time.perf_counter()
+    rows: dict[tuple[str, int], dict] = {}
+    print(f"[bench] {len(jobs)} runs ({', '.join(methods)} x seeds {args.seeds}), {steps} steps "
+          f"x {args.batch}, {workers} worker processes of 1 thread", file=sys.stderr, flush=True)
+    with cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        futures = [pool.submit(_job, v, s, args, steps, seed0) for v, s in jobs]
+        for fut in cf.as_completed(futures):
+            variant, seed, row = fut.result()
+            rows[variant, seed] = row
+            print(f"[bench] {len(rows)}/{len(jobs)} {variant} seed {seed}: success "
+                  f"{row['success']:.3f} (pos {row['pos_success']:.3f}, yaw "
+                  f"{row['yaw_success']:.3f}), trained in {row['train_seconds']:.0f} s, "
+                  f"{time.perf_counter() - t_start:.0f} s elapsed", file=sys.stderr, flush=True)
+    results = {v: summarise([rows[v, s] for s in args.seeds]) for v in methods}
+    threads = 1
     meta = {"train_images": args.train, "eval_images": args.eval, "steps": steps,
             "batch": args.batch, "lr": args.lr, "timesteps": args.timesteps, "size": args.size,
-            "seeds": args.seeds, "threads": threads, "eval_seed0": seed0,
+            "seeds": args.seeds, "threads_per_run": threads, "workers": workers,
+            "eval_seed0": seed0,
             "wall_seconds": time.perf_counter() - t_start,
             "success_def": "pick position error <= 2% of workspace side and yaw error <= 15 deg"}
     if args.json:

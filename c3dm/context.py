@@ -47,9 +47,9 @@ def mask_half(t: torch.Tensor, floor: float) -> torch.Tensor:
 
 
 def jitter(t: torch.Tensor, half: torch.Tensor, j0: float, j1: float,
-           generator: torch.Generator | None) -> torch.Tensor:
-    """Window-centre offsets ``(B, 2)``: U(-j, j) * half per axis with j = j0 + j1 t < 1."""
-    frac = (j0 + j1 * t.clamp(0.0, 1.0)).clamp(0.0, 0.999)
+           generator: torch.Generator | None, jmax: float = 0.999) -> torch.Tensor:
+    """Window-centre offsets ``(B, 2)``: U(-j, j) * half per axis, j = min(j0 + j1 t, jmax) < 1."""
+    frac = (j0 + j1 * t.clamp(0.0, 1.0)).clamp(0.0, min(jmax, 0.999))
     u = torch.rand(t.shape[0], 2, generator=generator) * 2 - 1
     return u * (frac * half)[:, None]
 

@@ -82,15 +82,17 @@ def inference_times(steps: int) -> torch.Tensor:
     return torch.linspace(1.0, 0.0, steps + 1)
 
 
-def sample_train_times(n: int, generator: torch.Generator | None,
-                       power: float = 1.0) -> torch.Tensor:
-    """Training times t = u**power, u ~ U(0, 1).
+def sample_train_times(n: int, generator: torch.Generator | None, power: float = 1.0,
+                       t_min: float = 0.0) -> torch.Tensor:
+    """Training times t = t_min + (1 - t_min) u**power, u ~ U(0, 1).
 
-    ``power = 1`` is the paper's t ~ U(0, T); ``power = 2`` puts more samples at small t, where
-    the window is tightest and the target's orientation is readable (see the README's method
-    section for why C3DM defaults to it).
+    ``power = 1, t_min = 0`` is the paper's t ~ U(0, T). ``power = 2`` puts more samples at small
+    t, where the window is tightest and the target's orientation is readable. ``t_min > 0``
+    keeps away from t -> 0, where the eps-MSE weighs an action error by 1 / sigma(t)^2 -> inf:
+    a few near-noise-free samples then dominate the gradient and the large-t steps, which must
+    find the target in the whole image, stop learning. Inference never visits t < 1/timesteps.
     """
-    return torch.rand(n, generator=generator).pow(power)
+    return t_min + (1.0 - t_min) * torch.rand(n, generator=generator).pow(power)
 
 
 def timestep_encoding(t: torch.Tensor, size: int = 64) -> torch.Tensor:

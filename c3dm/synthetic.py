@@ -2,9 +2,9 @@
 
 Each image (OpenCV, drawn at the high resolution and area-downsampled to the low one) shows a
 table with one small red "T" (the pick target, about 3 px tall at 64 px), a green ring (the
-place target), and distractors of similar size and colour: T's in near colours (orange, pink,
-salmon, maroon), red shapes that are not T's (squares, discs, bars, L's) and rings in other
-colours. The label is a pick-and-place action: pick = the T's centre and yaw (the direction
+place target), and distractors of similar size and colour: T's, squares, discs, bars and L's in
+near colours (orange, pink, salmon, maroon) and rings in other colours. Only the target is both
+red and T-shaped. The label is a pick-and-place action: pick = the T's centre and yaw (the direction
 from the stem's foot to the bar, counter-clockwise from +x), place = the ring's centre with the
 pick's yaw (the object keeps its orientation; this keeps rotation augmentation consistent).
 
@@ -119,15 +119,16 @@ def render(seed: int, frame: ImageFrame) -> tuple[np.ndarray, np.ndarray, np.nda
     for p in pos[2 + n_rings:]:
         kind, ang = int(rng.integers(5)), rng.uniform(-math.pi, math.pi)
         size = T_SIZE * rng.uniform(0.9, 1.1)
-        if kind == 0 or kind == 1:  # a T in a near colour
-            canvas.polygons(_t_polygons(size), p, ang, NEAR_REDS[rng.integers(len(NEAR_REDS))])
-        elif kind == 2:  # a red square
-            canvas.polygons(_rect(size * 0.8, size * 0.8), p, ang, RED)
-        elif kind == 3:  # a red L or bar
+        colour = NEAR_REDS[rng.integers(len(NEAR_REDS))]
+        if kind <= 1:
+            canvas.polygons(_t_polygons(size), p, ang, colour)
+        elif kind == 2:
+            canvas.polygons(_rect(size * 0.8, size * 0.8), p, ang, colour)
+        elif kind == 3:
             polys = _l_polygons(size) if rng.random() < 0.5 else _rect(size * 1.2, size / 3)
-            canvas.polygons(polys, p, ang, RED)
-        else:  # a red disc
-            canvas.disc(p, size * 0.45, RED)
+            canvas.polygons(polys, p, ang, colour)
+        else:
+            canvas.disc(p, size * 0.45, colour)
     hr = canvas.img
     lr = cv2.resize(hr, (frame.size, frame.size), interpolation=cv2.INTER_AREA)
     action = np.array([pos[0][0], pos[0][1], 0, yaw, 0, 0, pos[1][0], pos[1][1], 0, yaw, 0, 0])

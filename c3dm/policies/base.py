@@ -92,7 +92,7 @@ def background_of(images: torch.Tensor) -> torch.Tensor:
 
 
 class DemoTensors:
-    """A DemoSet held as tensors once, so batches are cheap (small sets as float, large as uint8)."""
+    """A DemoSet held as tensors once, so batches are cheap (small sets kept as float)."""
 
     FLOAT_LIMIT = 256 * 2**20  # keep float copies of the high-res images below this size
 

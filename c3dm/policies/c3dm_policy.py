@@ -57,7 +57,9 @@ class C3DMConfig(BaseConfig):
     mask_floor: float = 0.2
     jitter0: float = 0.1
     jitter1: float = 0.5
+    jitter_max: float = 0.9
     t_power: float = 2.0
+    t_min: float = 0.05
     noise_samples: int = 1
     time_embed: int = 64
 
@@ -65,13 +67,15 @@ class C3DMConfig(BaseConfig):
 
     def validate(self) -> None:
         super().validate()
+        if not 0 <= self.t_min < 1:
+            raise ConfigError(f"t_min={self.t_min!r} must be in [0, 1)")
         for name in ("zoom_ratio", "mask_floor"):
             if not 0 < getattr(self, name) <= 1:
                 raise ConfigError(f"{name}={getattr(self, name)!r} must be in (0, 1]")
         if self.timesteps < 1 or self.noise_samples < 1:
             raise ConfigError("timesteps and noise_samples must be >= 1")
-        if self.jitter0 + self.jitter1 >= 1:
-            raise ConfigError(f"jitter0 + jitter1 = {self.jitter0 + self.jitter1} must be < 1 "
+        if not 0 <= self.jitter_max < 1:
+            raise ConfigError(f"jitter_max={self.jitter_max!r} must be in [0, 1) "
                               "(the fixation point must stay inside the window)")
 
 
@@ -125,13 +129,14 @@ class C3DMPolicy(Policy):
         poses = torch.stack([action[:, :POSE_DIM], action[:, POSE_DIM:]], 1)
         a0 = poses[torch.arange(n), chain]
         cond = torch.where(chain[:, None] == 1, poses[:, 0], torch.zeros_like(a0))
-        t = sample_train_times(n, generator, self.cfg.t_power)
+        t = sample_train_times(n, generator, self.cfg.t_power, self.cfg.t_min)
         eps = torch.randn(n, POSE_DIM, generator=generator)
         a_t = add_noise(a0, eps, t, self.cfg.drift, self.cfg.schedule)
         g = self.g_from_a[chain]
         p = ctx.affine(g, a0[:, :2])
         half = self._half(t)
-        offset = ctx.jitter(t, half, self.cfg.jitter0, self.cfg.jitter1, generator)
+        offset = ctx.jitter(t, half, self.cfg.jitter0, self.cfg.jitter1, generator,
+                            self.cfg.jitter_max)
         c = ctx.window_centre(p, half, offset)
         img = self._context(image_hr, background, c, half, rot)
         return F.mse_loss(self._eps(img, a_t, t, chain, cond, g, c, half), eps)

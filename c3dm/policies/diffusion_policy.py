@@ -12,7 +12,14 @@ import dataclasses
 import torch
 import torch.nn.functional as F
 
-from c3dm.diffusion import SCHEDULES, add_noise, inference_times, predict_a0, timestep_encoding
+from c3dm.diffusion import (
+    SCHEDULES,
+    add_noise,
+    inference_times,
+    predict_a0,
+    sample_train_times,
+    timestep_encoding,
+)
 from c3dm.frames import ACTION_DIM
 from c3dm.nets import Encoder, SkipMLP
 from c3dm.policies.base import BaseConfig, ConfigError, Policy
@@ -24,6 +31,7 @@ class DiffusionPolicyConfig(BaseConfig):
     timesteps: int = 10
     noise_samples: int = 10
     time_embed: int = 64
+    t_min: float = 0.05
 
     CHOICES = {"schedule": SCHEDULES}
 
@@ -51,7 +59,7 @@ class DiffusionPolicy(Policy):
         emb = self.encoder(self.full_view(batch["image_hr"], batch["background"], rot))
         idx = torch.arange(action.shape[0]).repeat_interleave(self.cfg.noise_samples)
         a0, emb = action[idx], emb[idx]
-        t = torch.rand(len(idx), generator=generator)
+        t = sample_train_times(len(idx), generator, 1.0, self.cfg.t_min)
         eps = torch.randn(a0.shape, generator=generator)
         a_t = add_noise(a0, eps, t, True, self.cfg.schedule)
         return F.mse_loss(self._eps(emb, a_t, t), eps)

@@ -83,6 +83,9 @@ def test_inference_times_and_training_times():
     assert float(u.mean()) == pytest.approx(0.5, abs=0.01)
     sq = D.sample_train_times(100_000, gen, 2.0)
     assert float(sq.mean()) == pytest.approx(1 / 3, abs=0.01)
+    floored = D.sample_train_times(100_000, gen, 2.0, t_min=0.05)
+    assert float(floored.min()) >= 0.05 and float(floored.max()) <= 1.0
+    assert float(floored.mean()) == pytest.approx(0.05 + 0.95 / 3, abs=0.01)
 
 
 def test_timestep_encoding_shape():

@@ -68,8 +68,8 @@ def test_config_errors_name_the_bad_value_and_the_valid_ones(demos):
         make_policy("transporter", demos.space, demos.frame, 3)
     with pytest.raises(ConfigError, match="drift"):
         make_policy("c3dm", demos.space, demos.frame, 3, drift="yes")
-    with pytest.raises(ConfigError, match="jitter"):
-        make_policy("c3dm", demos.space, demos.frame, 3, jitter0=0.5, jitter1=0.6)
+    with pytest.raises(ConfigError, match="jitter_max"):
+        make_policy("c3dm", demos.space, demos.frame, 3, jitter_max=1.0)
 
 
 @pytest.mark.parametrize("drift", [False, True])
