@@ -25,7 +25,7 @@ VARIANTS = {
 }
 QUICK = ("c3dm", "c3dm-drift", "diffusion-policy")
 FULL = ("c3dm", "c3dm-drift", "c3dm-mask", "diffusion-policy", "conv-mlp", "ibc")
-QUICK_STEPS, FULL_STEPS = 800, 1200
+QUICK_STEPS, FULL_STEPS = 2000, 2000
 
 
 def register(commands, bench) -> None:
@@ -43,8 +43,8 @@ def register(commands, bench) -> None:
     p.add_argument("--eval", type=int, default=200, help="held-out images (default 200)")
     p.add_argument("--steps", type=int, help=f"Adam steps per method (default {FULL_STEPS}, "
                                              f"{QUICK_STEPS} with --quick)")
-    p.add_argument("--batch", type=int, default=64, help="images per step (default 64)")
-    p.add_argument("--lr", type=float, default=3e-4, help="Adam learning rate (default 3e-4)")
+    p.add_argument("--batch", type=int, default=32, help="images per step (default 32)")
+    p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
     p.add_argument("--timesteps", type=int, default=10, help="inference steps T (default 10)")
     p.add_argument("--seeds", type=int, nargs="+", default=[0],
                    help="training seeds (network init and batches); figures are medians")
