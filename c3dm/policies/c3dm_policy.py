@@ -19,9 +19,12 @@ next time with fresh noise. Returns a_0 and the trace.
 
 Defaults and why (README, method section): zoom_ratio 0.2 (paper, sim); linear schedule
 (paper, sim); K = 1 noisy sample per image (paper's best for C3DM); t = u^2 rather than
-U(0, 1) and jitter (0.1 + 0.5 t) of the half-window, both from the synthetic-benchmark
+U(0, 1) and jitter min(0.1 + 0.5 t, 0.9) of the half-window, both from the synthetic-benchmark
 prototype: at small t the noisy action nearly gives the answer away, and the encoder must see
-the target near the window's centre often enough to learn its orientation.
+the target near the window's centre often enough to learn its orientation; t floored at
+t_min = 0.05, because the eps-MSE weighs an action error by 1 / sigma(t)^2: without the floor
+near-noise-free samples dominate the gradient and the large-t steps, which must find the
+target in the whole image, never learn (validation: 0 % -> 36 % position success).
 """
 
 from __future__ import annotations
