@@ -122,11 +122,12 @@ def summarise(per_seed: list[dict]) -> dict:
     return out
 
 
-def _job(variant, seed, args, steps, seed0) -> tuple[str, int, dict]:
+def _job(job) -> tuple[str, int, dict]:
     """One (method, seed) in a worker process with one thread."""
     from c3dm.synthetic import make_demos
     from c3dm.train import set_threads
 
+    variant, seed, args, steps, seed0 = job
     set_threads(1)
     train_set = make_demos(range(args.train), args.size)
     eval_set = make_demos(range(seed0, seed0 + args.eval), args.size)
@@ -135,11 +136,15 @@ def _job(variant, seed, args, steps, seed0) -> tuple[str, int, dict]:
     return variant, seed, row
 
 
+def _terminate(signum, frame):
+    raise SystemExit(128 + signum)
+
+
 def run(args) -> int:
     _check(args)
-    import concurrent.futures as cf
     import multiprocessing as mp
     import os
+    import signal
 
     from c3dm.synthetic import EVAL_SEED0, VALIDATION_SEED0
 
@@ -147,20 +152,24 @@ def run(args) -> int:
     steps = args.steps or (QUICK_STEPS if args.quick else FULL_STEPS)
     seed0 = VALIDATION_SEED0 if args.validation else EVAL_SEED0
     workers = args.workers or len(os.sched_getaffinity(0))
-    jobs = [(v, s) for v in methods for s in args.seeds]
+    jobs = [(v, s, args, steps, seed0) for v in methods for s in args.seeds]
     t_start = time.perf_counter()
     rows: dict[tuple[str, int], dict] = {}
     print(f"[bench] {len(jobs)} runs ({', '.join(methods)} x seeds {args.seeds}), {steps} steps "
           f"x {args.batch}, {workers} worker processes of 1 thread", file=sys.stderr, flush=True)
-    with cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-        futures = [pool.submit(_job, v, s, args, steps, seed0) for v, s in jobs]
-        for fut in cf.as_completed(futures):
-            variant, seed, row = fut.result()
+    signal.signal(signal.SIGTERM, _terminate)  # so the workers go down with us
+    pool = mp.get_context("spawn").Pool(min(workers, len(jobs)), maxtasksperchild=1)
+    try:
+        for variant, seed, row in pool.imap_unordered(_job, jobs):
             rows[variant, seed] = row
             print(f"[bench] {len(rows)}/{len(jobs)} {variant} seed {seed}: success "
                   f"{row['success']:.3f} (pos {row['pos_success']:.3f}, yaw "
                   f"{row['yaw_success']:.3f}), trained in {row['train_seconds']:.0f} s, "
                   f"{time.perf_counter() - t_start:.0f} s elapsed", file=sys.stderr, flush=True)
+        pool.close()
+    finally:
+        pool.terminate()
+        pool.join()
     results = {v: summarise([rows[v, s] for s in args.seeds]) for v in methods}
     threads = 1
     meta = {"train_images": args.train, "eval_images": args.eval, "steps": steps,
