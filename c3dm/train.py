@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import time
 
@@ -21,10 +22,15 @@ def set_threads(n: int | None = None) -> int:
 
 
 def train(policy: Policy, demos: DemoSet, steps: int, batch_size: int = 64, lr: float = 1e-4,
-          seed: int = 0, progress: bool = True, desc: str = "train") -> dict:
+          seed: int = 0, progress: bool = True, desc: str = "train", ema: float = 0.999,
+          warmup: int = 50) -> dict:
     """Adam on ``policy.compute_loss`` for ``steps`` steps of ``batch_size`` demonstrations.
 
-    Batches are drawn with replacement from ``demos``; returns the loss curve and timings.
+    As in Diffusion Policy's training: a linear warm-up (``warmup`` steps, at most a tenth of
+    the run), then cosine decay of the learning rate to 0, and an exponential moving average of
+    the weights (decay ``min(ema, (1 + k) / (10 + k))`` at step k; 0 turns it off) that is
+    loaded into the policy at the end. Batches are drawn with replacement from ``demos``;
+    returns the loss curve and timings.
     """
     if steps < 1 or batch_size < 1:
         raise ValueError("steps and batch_size must be >= 1")
@@ -33,6 +39,11 @@ def train(policy: Policy, demos: DemoSet, steps: int, batch_size: int = 64, lr: 
     policy.set_image_stats(demos)
     data = DemoTensors(demos)
     opt = torch.optim.Adam(policy.parameters(), lr=lr)
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda k: min(1.0, (k + 1) / max(1, min(warmup, steps // 10)))
+        * 0.5 * (1 + math.cos(math.pi * min(k, steps) / steps)))
+    params = [p for p in policy.parameters()]
+    averaged = [p.detach().clone() for p in params] if ema > 0 else None
     policy.train()
     losses = []
     t0 = time.perf_counter()
@@ -43,10 +54,19 @@ def train(policy: Policy, demos: DemoSet, steps: int, batch_size: int = 64, lr: 
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        sched.step()
+        if averaged is not None:
+            decay = min(ema, (1 + len(losses)) / (10 + len(losses)))
+            with torch.no_grad():
+                torch._foreach_lerp_(averaged, [p.detach() for p in params], 1 - decay)
         losses.append(loss.item())
         if len(losses) % 20 == 0:
             bar.set_postfix(loss=f"{np.mean(losses[-20:]):.4f}")
     seconds = time.perf_counter() - t0
+    if averaged is not None:
+        with torch.no_grad():
+            for p, a in zip(params, averaged, strict=True):
+                p.copy_(a)
     policy.eval()
     return {"steps": steps, "batch_size": batch_size, "seconds": seconds,
             "images_per_s": steps * batch_size / seconds, "loss_first": float(np.mean(losses[:20])),

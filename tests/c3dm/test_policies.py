@@ -132,6 +132,13 @@ def test_short_training_reduces_loss(demos):
     from c3dm.train import train
 
     policy = _make("c3dm", {}, demos)
-    stats = train(policy, demos, steps=60, batch_size=8, lr=1e-3, seed=0, progress=False)
-    assert stats["loss_last"] < 0.8 * stats["loss_first"]
-    assert stats["images_per_s"] > 0
+    batch = DemoTensors(demos).batch(torch.arange(len(demos)).repeat(8))
+
+    def held_loss():
+        with torch.no_grad():
+            return float(policy.compute_loss(batch, torch.Generator().manual_seed(9)))
+
+    before = held_loss()
+    stats = train(policy, demos, steps=150, batch_size=8, lr=3e-3, seed=0, progress=False)
+    assert held_loss() < 0.7 * before
+    assert stats["images_per_s"] > 0 and len(stats["losses"]) == 150
