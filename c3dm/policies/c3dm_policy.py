@@ -18,13 +18,14 @@ predict the noise, estimate a_0, take its x, y as the next fixation point, re-no
 next time with fresh noise. Returns a_0 and the trace.
 
 Defaults and why (README, method section): zoom_ratio 0.2 (paper, sim); linear schedule
-(paper, sim); K = 1 noisy sample per image (paper's best for C3DM); t = u^2 rather than
-U(0, 1) and jitter min(0.1 + 0.5 t, 0.9) of the half-window, both from the synthetic-benchmark
-prototype: at small t the noisy action nearly gives the answer away, and the encoder must see
-the target near the window's centre often enough to learn its orientation; t floored at
-t_min = 0.05, because the eps-MSE weighs an action error by 1 / sigma(t)^2: without the floor
-near-noise-free samples dominate the gradient and the large-t steps, which must find the
-target in the whole image, never learn (validation: 0 % -> 36 % position success).
+(paper, sim); K = 1 noisy sample per image (paper's best for C3DM); jitter
+min(0.1 + 0.5 t, 0.9) of the half-window (the synthetic-benchmark prototype: the encoder must
+see the target near the window's centre at small t to learn its orientation); t uniform as in
+the paper (``t_power`` = 1; the prototype's t = u^2 failed here: 1 % vs 41 % position success
+on validation images) but floored at t_min = 0.05, because the eps-MSE weighs an action error
+by 1 / sigma(t)^2: without the floor near-noise-free samples dominate the gradient and the
+large-t steps, which must find the target in the whole image, never learn (validation: 0 % ->
+36 % position success at the same budget).
 """
 
 from __future__ import annotations
@@ -61,7 +62,7 @@ class C3DMConfig(BaseConfig):
     jitter0: float = 0.1
     jitter1: float = 0.5
     jitter_max: float = 0.9
-    t_power: float = 2.0
+    t_power: float = 1.0
     t_min: float = 0.05
     noise_samples: int = 1
     time_embed: int = 64
