@@ -25,7 +25,7 @@ VARIANTS = {
 }
 QUICK = ("c3dm", "c3dm-drift", "diffusion-policy")
 FULL = ("c3dm", "c3dm-drift", "c3dm-mask", "diffusion-policy", "conv-mlp", "ibc")
-QUICK_STEPS, FULL_STEPS = 2000, 2000
+QUICK_STEPS, FULL_STEPS = 1500, 1500
 
 
 def register(commands, bench) -> None:
