@@ -88,17 +88,22 @@ def run_method(variant: str, train_set, eval_set, steps: int, batch: int, lr: fl
         settings["timesteps"] = timesteps
     policy = make_policy(name, train_set.space, train_set.frame, train_set.image.shape[-1],
                          **settings)
-    stats = train(policy, train_set, steps, batch, lr, seed, progress, desc=f"{variant} s{seed}")
+    def log(message: str) -> None:
+        print(f"[bench] {variant} seed {seed}: {message}", file=sys.stderr, flush=True)
+
+    stats = train(policy, train_set, steps, batch, lr, seed, progress, desc=f"{variant} s{seed}",
+                  log=None if progress else log)
     pred, ms = predict_all(policy, eval_set, 50, seed)
     s = score(eval_set.space, pred, eval_set.action)
     train_pred, _ = predict_all(policy, train_set, 50, seed)
     s_train = score(train_set.space, train_pred, train_set.action)
     gen = torch.Generator().manual_seed(seed)
     t0 = time.perf_counter()
-    for i in range(5):
+    n1 = min(5, len(eval_set))
+    for i in range(n1):
         policy.predict({"image": eval_set.image[i], "image_hr": eval_set.image_hr[i]},
                        generator=gen)
-    ms1 = 1000 * (time.perf_counter() - t0) / 5
+    ms1 = 1000 * (time.perf_counter() - t0) / n1
     px = train_set.frame.size / WORKSPACE_SIDE
     return {
         "success": float(s["success"].mean()), "pos_success": float(s["pos_ok"].mean()),
@@ -129,10 +134,13 @@ def _job(job) -> tuple[str, int, dict]:
 
     variant, seed, args, steps, seed0 = job
     set_threads(1)
-    train_set = make_demos(range(args.train), args.size)
-    eval_set = make_demos(range(seed0, seed0 + args.eval), args.size)
-    row = run_method(variant, train_set, eval_set, steps, args.batch, args.lr, args.timesteps,
-                     seed, progress=False)
+    try:
+        train_set = make_demos(range(args.train), args.size)
+        eval_set = make_demos(range(seed0, seed0 + args.eval), args.size)
+        row = run_method(variant, train_set, eval_set, steps, args.batch, args.lr,
+                         args.timesteps, seed, progress=False)
+    except Exception as exc:  # reported by the parent as one line, the other runs go on
+        return variant, seed, {"error": f"{type(exc).__name__}: {exc}"}
     return variant, seed, row
 
 
@@ -151,16 +159,23 @@ def run(args) -> int:
     methods = args.methods or (QUICK if args.quick else FULL)
     steps = args.steps or (QUICK_STEPS if args.quick else FULL_STEPS)
     seed0 = VALIDATION_SEED0 if args.validation else EVAL_SEED0
-    workers = args.workers or len(os.sched_getaffinity(0))
     jobs = [(v, s, args, steps, seed0) for v in methods for s in args.seeds]
+    workers = min(args.workers or len(os.sched_getaffinity(0)), len(jobs))
     t_start = time.perf_counter()
     rows: dict[tuple[str, int], dict] = {}
-    print(f"[bench] {len(jobs)} runs ({', '.join(methods)} x seeds {args.seeds}), {steps} steps "
-          f"x {args.batch}, {workers} worker processes of 1 thread", file=sys.stderr, flush=True)
+    failed: list[str] = []
+    print(f"[bench] {len(jobs)} run(s) ({', '.join(methods)} x seeds {args.seeds}), {steps} "
+          f"steps x {args.batch}, {workers} worker process(es) of 1 thread", file=sys.stderr,
+          flush=True)
     signal.signal(signal.SIGTERM, _terminate)  # so the workers go down with us
-    pool = mp.get_context("spawn").Pool(min(workers, len(jobs)), maxtasksperchild=1)
+    pool = mp.get_context("spawn").Pool(workers, maxtasksperchild=1)
     try:
         for variant, seed, row in pool.imap_unordered(_job, jobs):
+            if "error" in row:
+                failed.append(f"{variant} seed {seed}: {row['error']}")
+                print(f"[bench] {variant} seed {seed} failed: {row['error']}", file=sys.stderr,
+                      flush=True)
+                continue
             rows[variant, seed] = row
             print(f"[bench] {len(rows)}/{len(jobs)} {variant} seed {seed}: success "
                   f"{row['success']:.3f} (pos {row['pos_success']:.3f}, yaw "
@@ -170,6 +185,10 @@ def run(args) -> int:
     finally:
         pool.terminate()
         pool.join()
+    if failed:
+        print(f"c3dm: error: {len(failed)} of {len(jobs)} runs failed: " + "; ".join(failed),
+              file=sys.stderr)
+        return 1
     results = {v: summarise([rows[v, s] for s in args.seeds]) for v in methods}
     threads = 1
     meta = {"train_images": args.train, "eval_images": args.eval, "steps": steps,

@@ -23,14 +23,15 @@ def set_threads(n: int | None = None) -> int:
 
 def train(policy: Policy, demos: DemoSet, steps: int, batch_size: int = 64, lr: float = 1e-4,
           seed: int = 0, progress: bool = True, desc: str = "train", ema: float = 0.999,
-          warmup: int = 50) -> dict:
+          warmup: int = 50, log=None, log_every: int = 250) -> dict:
     """Adam on ``policy.compute_loss`` for ``steps`` steps of ``batch_size`` demonstrations.
 
     As in Diffusion Policy's training: a linear warm-up (``warmup`` steps, at most a tenth of
     the run), then cosine decay of the learning rate to 0, and an exponential moving average of
     the weights (decay ``min(ema, (1 + k) / (10 + k))`` at step k; 0 turns it off) that is
     loaded into the policy at the end. Batches are drawn with replacement from ``demos``;
-    returns the loss curve and timings.
+    ``log(message)``, if given, hears about progress every ``log_every`` steps (for processes
+    that cannot show a bar). Returns the loss curve and timings.
     """
     if steps < 1 or batch_size < 1:
         raise ValueError("steps and batch_size must be >= 1")
@@ -62,6 +63,9 @@ def train(policy: Policy, demos: DemoSet, steps: int, batch_size: int = 64, lr: 
         losses.append(loss.item())
         if len(losses) % 20 == 0:
             bar.set_postfix(loss=f"{np.mean(losses[-20:]):.4f}")
+        if log is not None and len(losses) % log_every == 0:
+            log(f"step {len(losses)}/{steps}, loss {np.mean(losses[-20:]):.4f}, "
+                f"{time.perf_counter() - t0:.0f} s")
     seconds = time.perf_counter() - t0
     if averaged is not None:
         with torch.no_grad():

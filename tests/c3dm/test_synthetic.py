@@ -46,7 +46,7 @@ def _c3dm(*args):
 
 def test_bench_synthetic_cli_runs_end_to_end():
     r = _c3dm("bench", "synthetic", "--methods", "c3dm", "conv-mlp", "--train", "4",
-              "--eval", "6", "--steps", "2", "--batch", "4", "--size", "32", "--json")
+              "--eval", "3", "--steps", "2", "--batch", "4", "--size", "32", "--json")
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert set(out["methods"]) == {"c3dm", "conv-mlp"}
@@ -55,7 +55,7 @@ def test_bench_synthetic_cli_runs_end_to_end():
                 "median_yaw_err_deg", "train_seconds", "train_images_per_s",
                 "infer_ms_per_action"):
         assert isinstance(row[key], float)
-    assert 0 <= row["success"] <= 1 and out["meta"]["eval_images"] == 6
+    assert 0 <= row["success"] <= 1 and out["meta"]["eval_images"] == 3
 
 
 def test_bench_synthetic_cli_help_and_bad_input():
