@@ -3,7 +3,7 @@ normalisation, rotation augmentation, the full-view sampler, save and load.
 
 Interface (every registered policy):
 
-* ``compute_loss(batch, generator) -> scalar tensor``; ``batch`` from :func:`make_batch`:
+* ``compute_loss(batch, generator) -> scalar tensor``; ``batch`` from :meth:`DemoTensors.batch`:
   ``image_hr: (B, C, Hh, Wh)`` float, ``background: (B, C)`` float, ``action: (B, 12)``
   normalised to [-1, 1].
 * ``predict(obs, generator=None) -> (action, trace)``; ``obs["image_hr"]: (B, Hh, Wh, C)`` or
@@ -111,10 +111,6 @@ class DemoTensors:
         hr = self.image_hr[idx]
         hr = hr.float() / 255.0 if hr.dtype == torch.uint8 else hr.float()
         return {"image_hr": hr, "background": self.background[idx], "action": self.action[idx]}
-
-
-def make_batch(demos: DemoSet, idx) -> dict[str, torch.Tensor]:
-    return DemoTensors(demos.subset(idx)).batch(torch.arange(len(idx)))
 
 
 class Policy(nn.Module):
