@@ -30,6 +30,7 @@ from torch import nn
 from c3dm.context import affine, rotation_matrix, sample_window
 from c3dm.data import DemoSet
 from c3dm.frames import ActionSpace, ImageFrame, action_xy_to_grid
+from c3dm.nets import Encoder
 
 
 class ConfigError(ValueError):
@@ -119,12 +120,12 @@ class Policy(nn.Module):
     name = "base"
     Config = BaseConfig
 
-    def __init__(self, space: ActionSpace, frame: ImageFrame, cfg: BaseConfig, in_ch: int,
-                 img_mean: torch.Tensor | None = None, img_std: torch.Tensor | None = None):
+    def __init__(self, space: ActionSpace, frame: ImageFrame, cfg: BaseConfig, in_ch: int):
         super().__init__()
         self.space, self.frame, self.cfg, self.in_ch = space, frame, cfg, in_ch
-        self.register_buffer("img_mean", torch.zeros(in_ch) if img_mean is None else img_mean)
-        self.register_buffer("img_std", torch.ones(in_ch) if img_std is None else img_std)
+        self.encoder = Encoder(in_ch, frame.size, cfg.widths, cfg.hidden, cfg.embed)
+        self.register_buffer("img_mean", torch.zeros(in_ch))
+        self.register_buffer("img_std", torch.ones(in_ch))
         g = np.stack([action_xy_to_grid(space, frame, 0), action_xy_to_grid(space, frame, 6)])
         self.register_buffer("g_from_a", torch.as_tensor(g, dtype=torch.float32))
         self.register_buffer("active", torch.as_tensor(space.active))
@@ -192,13 +193,17 @@ class Policy(nn.Module):
         return rot_g, new
 
     # --- views -------------------------------------------------------------------------------
+    def whole_image(self, image_hr: torch.Tensor, background: torch.Tensor,
+                    rot_grid: torch.Tensor | None = None) -> torch.Tensor:
+        """The whole (rotated) image at the encoder's input size: ``(B, C, S, S)``."""
+        b = image_hr.shape[0]
+        return sample_window(image_hr, background, torch.zeros(b, 2), torch.ones(b),
+                             self.frame.size, rot_grid, self.cfg.supersample)
+
     def full_view(self, image_hr: torch.Tensor, background: torch.Tensor,
                   rot_grid: torch.Tensor | None = None) -> torch.Tensor:
-        """The whole image at the encoder's input size, normalised: ``(B, C, S, S)``."""
-        b = image_hr.shape[0]
-        img = sample_window(image_hr, background, torch.zeros(b, 2), torch.ones(b),
-                            self.frame.size, rot_grid, self.cfg.supersample)
-        return self.normalise_image(img)
+        """:meth:`whole_image`, normalised for the encoder."""
+        return self.normalise_image(self.whole_image(image_hr, background, rot_grid))
 
     def obs_tensors(self, obs: dict) -> tuple[torch.Tensor, torch.Tensor]:
         hr = np.asarray(obs["image_hr"])

@@ -45,7 +45,7 @@ from c3dm.diffusion import (
     timestep_encoding,
 )
 from c3dm.frames import POSE_DIM
-from c3dm.nets import Encoder, SkipMLP
+from c3dm.nets import SkipMLP
 from c3dm.policies.base import BaseConfig, ConfigError, Policy
 
 CHAINS = ("pick", "place")
@@ -87,9 +87,8 @@ class C3DMPolicy(Policy):
     name = "c3dm"
     Config = C3DMConfig
 
-    def __init__(self, space, frame, cfg: C3DMConfig, in_ch, img_mean=None, img_std=None):
-        super().__init__(space, frame, cfg, in_ch, img_mean, img_std)
-        self.encoder = Encoder(in_ch, frame.size, cfg.widths, cfg.hidden, cfg.embed)
+    def __init__(self, space, frame, cfg: C3DMConfig, in_ch):
+        super().__init__(space, frame, cfg, in_ch)
         din = cfg.embed + POSE_DIM + cfg.time_embed + len(CHAINS) + POSE_DIM
         self.denoiser = SkipMLP(din, POSE_DIM, cfg.hidden)
 
@@ -105,10 +104,8 @@ class C3DMPolicy(Policy):
             img = ctx.sample_window(image_hr, background, c, half, self.frame.size, rot_grid,
                                     self.cfg.supersample)
         else:
-            b = image_hr.shape[0]
-            full = ctx.sample_window(image_hr, background, torch.zeros(b, 2), torch.ones(b),
-                                     self.frame.size, rot_grid, self.cfg.supersample)
-            img = ctx.apply_mask(full, background, c, half)
+            img = ctx.apply_mask(self.whole_image(image_hr, background, rot_grid), background, c,
+                                 half)
         return self.normalise_image(img)
 
     def _eps(self, img, a_t, t, chain, cond, g, c, half):

@@ -7,7 +7,7 @@ import dataclasses
 import torch
 
 from c3dm.frames import ACTION_DIM
-from c3dm.nets import Encoder, SkipMLP
+from c3dm.nets import SkipMLP
 from c3dm.policies.base import BaseConfig, Policy
 
 
@@ -20,9 +20,8 @@ class ConvMLPPolicy(Policy):
     name = "conv-mlp"
     Config = ConvMLPConfig
 
-    def __init__(self, space, frame, cfg: ConvMLPConfig, in_ch, img_mean=None, img_std=None):
-        super().__init__(space, frame, cfg, in_ch, img_mean, img_std)
-        self.encoder = Encoder(in_ch, frame.size, cfg.widths, cfg.hidden, cfg.embed)
+    def __init__(self, space, frame, cfg: ConvMLPConfig, in_ch):
+        super().__init__(space, frame, cfg, in_ch)
         self.head = SkipMLP(cfg.embed, ACTION_DIM, cfg.hidden)
 
     def _forward(self, image_hr, background, rot=None) -> torch.Tensor:

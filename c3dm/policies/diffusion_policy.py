@@ -21,7 +21,7 @@ from c3dm.diffusion import (
     timestep_encoding,
 )
 from c3dm.frames import ACTION_DIM
-from c3dm.nets import Encoder, SkipMLP
+from c3dm.nets import SkipMLP
 from c3dm.policies.base import BaseConfig, ConfigError, Policy
 
 
@@ -45,10 +45,8 @@ class DiffusionPolicy(Policy):
     name = "diffusion-policy"
     Config = DiffusionPolicyConfig
 
-    def __init__(self, space, frame, cfg: DiffusionPolicyConfig, in_ch, img_mean=None,
-                 img_std=None):
-        super().__init__(space, frame, cfg, in_ch, img_mean, img_std)
-        self.encoder = Encoder(in_ch, frame.size, cfg.widths, cfg.hidden, cfg.embed)
+    def __init__(self, space, frame, cfg: DiffusionPolicyConfig, in_ch):
+        super().__init__(space, frame, cfg, in_ch)
         self.denoiser = SkipMLP(cfg.embed + ACTION_DIM + cfg.time_embed, ACTION_DIM, cfg.hidden)
 
     def _eps(self, emb, a_t, t):

@@ -17,7 +17,7 @@ import torch
 import torch.nn.functional as F
 
 from c3dm.frames import ACTION_DIM
-from c3dm.nets import Encoder, SkipMLP
+from c3dm.nets import SkipMLP
 from c3dm.policies.base import BaseConfig, ConfigError, Policy
 
 
@@ -40,9 +40,8 @@ class IBCPolicy(Policy):
     name = "ibc"
     Config = IBCConfig
 
-    def __init__(self, space, frame, cfg: IBCConfig, in_ch, img_mean=None, img_std=None):
-        super().__init__(space, frame, cfg, in_ch, img_mean, img_std)
-        self.encoder = Encoder(in_ch, frame.size, cfg.widths, cfg.hidden, cfg.embed)
+    def __init__(self, space, frame, cfg: IBCConfig, in_ch):
+        super().__init__(space, frame, cfg, in_ch)
         self.energy = SkipMLP(cfg.embed + ACTION_DIM, 1, cfg.hidden)
 
     def _energy(self, emb: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
