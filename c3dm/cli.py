@@ -1,7 +1,10 @@
 """The ``c3dm`` command line.
 
-Each command module exposes ``register(commands, bench)`` that adds its sub-parsers (to the
-top-level ``commands`` and to the ``bench`` group) and sets ``handler`` on them. Modules keep
+The console entry point is the shell around every layer: it imports each command module by
+name (``workers.cli`` adds ``run``); nothing in the library itself imports ``workers`` or
+``service``. Each command module exposes ``register(commands, bench)`` that adds its
+sub-parsers (to the top-level ``commands`` and to the ``bench`` group) and sets ``handler`` on
+them. Modules keep
 their heavy imports (torch, simulators) inside the handlers, so ``--help`` stays fast.
 """
 
@@ -13,7 +16,7 @@ import sys
 
 from c3dm.errors import UsageError
 
-COMMAND_MODULES = ("c3dm.bench_synthetic", "c3dm.sim.cli")
+COMMAND_MODULES = ("c3dm.bench_synthetic", "c3dm.sim.cli", "workers.cli")
 __all__ = ["UsageError", "build_parser", "main"]
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -21,60 +22,123 @@ def set_threads(n: int | None = None) -> int:
     return n
 
 
-def train(policy: Policy, demos: DemoSet, steps: int, batch_size: int = 64, lr: float = 1e-4,
-          seed: int = 0, progress: bool = True, desc: str = "train", ema: float = 0.999,
-          warmup: int = 50, log=None, log_every: int = 250) -> dict:
-    """Adam on ``policy.compute_loss`` for ``steps`` steps of ``batch_size`` demonstrations.
+def steps_per_epoch(n_demos: int, batch_size: int) -> int:
+    """An epoch is one pass's worth of samples: ``ceil(n_demos / batch_size)`` steps."""
+    return max(1, math.ceil(n_demos / batch_size))
+
+
+class Trainer:
+    """Adam on ``policy.compute_loss`` for ``steps`` steps of ``batch_size`` demonstrations,
+    resumable: :meth:`state_dict` holds everything (weights, optimiser, schedule, EMA, the batch
+    generator's state, the loss curve), so a run restored from it continues exactly.
 
     As in Diffusion Policy's training: a linear warm-up (``warmup`` steps, at most a tenth of
     the run), then cosine decay of the learning rate to 0, and an exponential moving average of
     the weights (decay ``min(ema, (1 + k) / (10 + k))`` at step k; 0 turns it off) that is
-    loaded into the policy at the end. Batches are drawn with replacement from ``demos``;
-    ``log(message)``, if given, hears about progress every ``log_every`` steps (for processes
-    that cannot show a bar). Returns the loss curve and timings.
+    loaded into the policy at the end. Batches are drawn with replacement from ``demos``.
     """
-    if steps < 1 or batch_size < 1:
-        raise ValueError("steps and batch_size must be >= 1")
-    torch.manual_seed(seed)
-    gen = torch.Generator().manual_seed(seed)
-    policy.set_image_stats(demos)
-    data = DemoTensors(demos)
-    opt = torch.optim.Adam(policy.parameters(), lr=lr)
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda k: min(1.0, (k + 1) / max(1, min(warmup, steps // 10)))
-        * 0.5 * (1 + math.cos(math.pi * min(k, steps) / steps)))
-    params = [p for p in policy.parameters()]
-    averaged = [p.detach().clone() for p in params] if ema > 0 else None
-    policy.train()
-    losses = []
-    t0 = time.perf_counter()
-    bar = tqdm(range(steps), desc=desc, disable=not progress, leave=False, mininterval=2.0)
-    for _ in bar:
-        idx = torch.randint(0, len(data), (batch_size,), generator=gen)
-        loss = policy.compute_loss(data.batch(idx), gen)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        sched.step()
-        if averaged is not None:
-            decay = min(ema, (1 + len(losses)) / (10 + len(losses)))
+
+    def __init__(self, policy: Policy, demos: DemoSet, steps: int, batch_size: int = 64,
+                 lr: float = 1e-4, seed: int = 0, ema: float = 0.999, warmup: int = 50,
+                 epoch_steps: int | None = None):
+        if steps < 1 or batch_size < 1:
+            raise ValueError("steps and batch_size must be >= 1")
+        self.policy, self.steps, self.batch_size, self.ema = policy, steps, batch_size, ema
+        self.epoch_steps = epoch_steps or steps_per_epoch(len(demos), batch_size)
+        torch.manual_seed(seed)
+        self.gen = torch.Generator().manual_seed(seed)
+        policy.set_image_stats(demos)
+        self.data = DemoTensors(demos)
+        self.opt = torch.optim.Adam(policy.parameters(), lr=lr)
+        ramp = max(1, min(warmup, steps // 10))
+        self.sched = torch.optim.lr_scheduler.LambdaLR(
+            self.opt, lambda k: min(1.0, (k + 1) / ramp)
+            * 0.5 * (1 + math.cos(math.pi * min(k, steps) / steps)))
+        self.params = list(policy.parameters())
+        self.averaged = [p.detach().clone() for p in self.params] if ema > 0 else None
+        self.losses: list[float] = []
+        self.seconds = 0.0
+
+    @property
+    def step(self) -> int:
+        return len(self.losses)
+
+    def state_dict(self) -> dict:
+        return {"step": self.step, "losses": list(self.losses), "seconds": self.seconds,
+                "policy": self.policy.state_dict(), "opt": self.opt.state_dict(),
+                "sched": self.sched.state_dict(), "gen": self.gen.get_state(),
+                "averaged": self.averaged}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.policy.load_state_dict(state["policy"])
+        self.opt.load_state_dict(state["opt"])
+        self.sched.load_state_dict(state["sched"])
+        self.gen.set_state(state["gen"])
+        self.losses, self.seconds = list(state["losses"]), float(state["seconds"])
+        if self.averaged is not None:
+            for a, s in zip(self.averaged, state["averaged"], strict=True):
+                a.copy_(s)
+
+    def run(self, progress: bool = True, desc: str = "train",
+            on_epoch: Callable[[int, int, float], None] | None = None) -> dict:
+        """Train to the end (from wherever a restored state left off).
+
+        ``on_epoch(epoch, epochs, mean_loss)`` is called after each epoch (1-based), e.g. to
+        log it and write a checkpoint. Returns the loss curve and timings; the policy ends
+        holding the averaged weights, in eval mode.
+        """
+        policy, data = self.policy, self.data
+        epochs = math.ceil(self.steps / self.epoch_steps)
+        policy.train()
+        t0 = time.perf_counter() - self.seconds
+        bar = tqdm(range(self.step, self.steps), desc=desc, disable=not progress, leave=False,
+                   mininterval=2.0)
+        for _ in bar:
+            idx = torch.randint(0, len(data), (self.batch_size,), generator=self.gen)
+            loss = policy.compute_loss(data.batch(idx), self.gen)
+            self.opt.zero_grad(set_to_none=True)
+            loss.backward()
+            self.opt.step()
+            self.sched.step()
+            if self.averaged is not None:
+                decay = min(self.ema, (1 + self.step) / (10 + self.step))
+                with torch.no_grad():
+                    torch._foreach_lerp_(self.averaged, [p.detach() for p in self.params],
+                                         1 - decay)
+            self.losses.append(loss.item())
+            self.seconds = time.perf_counter() - t0
+            if self.step % 20 == 0:
+                bar.set_postfix(loss=f"{np.mean(self.losses[-20:]):.4f}")
+            if on_epoch is not None and (self.step % self.epoch_steps == 0
+                                         or self.step == self.steps):
+                epoch = math.ceil(self.step / self.epoch_steps)
+                on_epoch(epoch, epochs, float(np.mean(self.losses[-self.epoch_steps:])))
+        if self.averaged is not None:
             with torch.no_grad():
-                torch._foreach_lerp_(averaged, [p.detach() for p in params], 1 - decay)
-        losses.append(loss.item())
-        if len(losses) % 20 == 0:
-            bar.set_postfix(loss=f"{np.mean(losses[-20:]):.4f}")
-        if log is not None and len(losses) % log_every == 0:
-            log(f"step {len(losses)}/{steps}, loss {np.mean(losses[-20:]):.4f}, "
+                for p, a in zip(self.params, self.averaged, strict=True):
+                    p.copy_(a)
+        policy.eval()
+        n = len(self.losses)
+        return {"steps": self.steps, "batch_size": self.batch_size, "seconds": self.seconds,
+                "images_per_s": n * self.batch_size / max(self.seconds, 1e-9),
+                "loss_first": float(np.mean(self.losses[:20])),
+                "loss_last": float(np.mean(self.losses[-20:])), "losses": self.losses}
+
+
+def train(policy: Policy, demos: DemoSet, steps: int, batch_size: int = 64, lr: float = 1e-4,
+          seed: int = 0, progress: bool = True, desc: str = "train", ema: float = 0.999,
+          warmup: int = 50, log=None, log_every: int = 250) -> dict:
+    """:class:`Trainer` in one call; ``log(message)``, if given, hears about progress every
+    ``log_every`` steps (for processes that cannot show a bar)."""
+    trainer = Trainer(policy, demos, steps, batch_size, lr, seed, ema, warmup, epoch_steps=1)
+    t0 = time.perf_counter()
+
+    def on_epoch(step, _steps, _loss):
+        if log is not None and step % log_every == 0:
+            log(f"step {step}/{steps}, loss {np.mean(trainer.losses[-20:]):.4f}, "
                 f"{time.perf_counter() - t0:.0f} s")
-    seconds = time.perf_counter() - t0
-    if averaged is not None:
-        with torch.no_grad():
-            for p, a in zip(params, averaged, strict=True):
-                p.copy_(a)
-    policy.eval()
-    return {"steps": steps, "batch_size": batch_size, "seconds": seconds,
-            "images_per_s": steps * batch_size / seconds, "loss_first": float(np.mean(losses[:20])),
-            "loss_last": float(np.mean(losses[-20:])), "losses": losses}
+
+    return trainer.run(progress, desc, on_epoch)
 
 
 def predict_all(policy: Policy, demos: DemoSet, batch_size: int = 50, seed: int = 0,

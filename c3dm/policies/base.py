@@ -223,11 +223,14 @@ class Policy(nn.Module):
         return np.clip(a, self.space.low, self.space.high)
 
     # --- persistence -------------------------------------------------------------------------
-    def save(self, path) -> None:
+    def save(self, path, extra: dict | None = None) -> None:
+        """Weights, config, action space (the action normaliser), image frame and image
+        statistics in one file; ``extra`` (plain JSON-able data, e.g. the run's resolved spec)
+        is kept under ``"extra"``."""
         cfg = dataclasses.asdict(self.cfg)
         torch.save({"policy": self.name, "config": cfg, "space": self.space.to_dict(),
                     "frame": self.frame.to_dict(), "in_ch": self.in_ch,
-                    "state": self.state_dict()}, path)
+                    "state": self.state_dict(), "extra": extra or {}}, path)
 
 
 def _denorm_matrix(space: ActionSpace, off: int) -> np.ndarray:

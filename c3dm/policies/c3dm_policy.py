@@ -145,7 +145,10 @@ class C3DMPolicy(Policy):
     # --- inference --------------------------------------------------------------------------
     @torch.no_grad()
     def predict(self, obs: dict, generator: torch.Generator | None = None,
-                timesteps: int | None = None):
+                timesteps: int | None = None, views: bool = False):
+        """``timesteps`` overrides the config's; ``views`` adds to the trace, per chain, the
+        constrained observation each step saw: ``view (steps, B, C, S, S)`` in [0, 1] (RGB) or
+        metres (height map)."""
         self.eval()
         image_hr, background = self.obs_tensors(obs)
         b = image_hr.shape[0]
@@ -161,13 +164,16 @@ class C3DMPolicy(Policy):
                 a_t = torch.rand(b, POSE_DIM, generator=generator) * 2 - 1
             p = ctx.affine(g[None], a_t[:, :2].clamp(-1, 1))
             steps = {"t": [], "fixation_px": [], "window_centre_px": [], "window_half": [],
-                     "a_t": [], "a0_hat": []}
+                     "a_t": [], "a0_hat": [], "view": []}
             for i in range(len(times) - 1):
                 t, t_next = times[i].expand(b), times[i + 1].expand(b)
                 half = self._half(t)
                 c = ctx.window_centre(p, half)
                 img = self._context(image_hr, background, c, half, None)
                 eps_hat = self._eps(img, a_t, t, chain, cond, g, c, half)
+                if views:
+                    steps["view"].append(img * self.img_std[None, :, None, None]
+                                         + self.img_mean[None, :, None, None])
                 a0 = predict_a0(a_t, eps_hat, t, self.cfg.drift, self.cfg.schedule)
                 for key, val in (("t", t[:1]), ("fixation_px", p), ("window_centre_px", c),
                                  ("window_half", half), ("a_t", a_t), ("a0_hat", a0)):
@@ -177,7 +183,7 @@ class C3DMPolicy(Policy):
                 a_t = add_noise(a0, noise, t_next, self.cfg.drift, self.cfg.schedule)
             poses.append(a0)
             cond = a0
-            trace[name] = {key: torch.stack(v).numpy() for key, v in steps.items()}
+            trace[name] = {key: torch.stack(v).numpy() for key, v in steps.items() if v}
             size = self.frame.size
             for key in ("fixation_px", "window_centre_px"):
                 trace[name][key] = ctx.grid_to_pixel(torch.as_tensor(trace[name][key]),

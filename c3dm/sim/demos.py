@@ -155,12 +155,16 @@ class DemoWriter:
             t_ns,
         )
         for topic, key in (("/camera/rgb", "image"), ("/camera/rgb_hr", "image_hr")):
+            if key not in obs:
+                continue
             self._put(
                 topic,
                 {"timestamp": stamp, "frame_id": FRAME_ID, "data": _png(obs[key]), "format": "png"},
                 t_ns,
             )
         for topic, key in (("/camera/depth", "depth"), ("/camera/depth_hr", "depth_hr")):
+            if key not in obs:
+                continue
             d = np.ascontiguousarray(obs[key][..., 0], "<f4")
             self._put(
                 topic,

@@ -1,0 +1,144 @@
+"""``c3dm run SPEC.json --out DIR``: one run end to end (see :mod:`workers.run`).
+
+Progress: a bar per stage on a terminal; JSON lines (one event each) on stdout otherwise or
+with ``--json``, which is what the coordinator reads. Exit status: 0 done, 1 the run failed
+(the reason is in ``DIR/log.txt`` and the last event), 2 a bad spec or bad arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+DEFAULT_CACHE = "var/cache"
+
+
+def register(commands, bench) -> None:
+    p = commands.add_parser(
+        "run", help="run one RunSpec: demos, training, evaluation, artifacts (cached)",
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("spec", help="a RunSpec JSON file (partial: the profile fills the rest); "
+                                "'-' reads standard input")
+    p.add_argument("--out", required=True, help="the run folder to write")
+    p.add_argument("--cache", default=os.environ.get("C3DM_CACHE", DEFAULT_CACHE),
+                   help="the stage cache shared by runs (default $C3DM_CACHE or "
+                        f"{DEFAULT_CACHE})")
+    p.add_argument("--json", action="store_true",
+                   help="print progress events as JSON lines (default when not a terminal)")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override one spec field (VALUE parsed as JSON, else a string); "
+                        "repeatable")
+    p.set_defaults(handler=cmd_run)
+
+
+def _load(args) -> dict:
+    from c3dm.errors import UsageError
+
+    try:
+        text = sys.stdin.read() if args.spec == "-" else Path(args.spec).read_text()
+    except OSError as exc:
+        raise UsageError(f"cannot read {args.spec}: {exc.strerror}") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise UsageError(f"{args.spec} is not valid JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise UsageError(f"{args.spec}: a run spec must be a JSON object")
+    for item in args.set:
+        field, sep, value = item.partition("=")
+        if not sep or not field:
+            raise UsageError(f"--set takes FIELD=VALUE, got {item!r}")
+        try:
+            data[field] = json.loads(value)
+        except json.JSONDecodeError:
+            data[field] = value
+    return data
+
+
+class _Bars:
+    """Terminal progress: one tqdm bar per stage, fed by events."""
+
+    def __init__(self):
+        from tqdm import tqdm
+
+        self.tqdm, self.bar, self.stage = tqdm, None, None
+
+    def __call__(self, ev: dict) -> None:
+        kind = ev["event"]
+        if kind == "progress":
+            total = ev.get("epochs") or ev.get("episodes")
+            if self.stage != ev["stage"] or self.bar is None:
+                self.close()
+                self.stage = ev["stage"]
+                self.bar = self.tqdm(total=total, desc=self.stage, unit="ep" if
+                                     ev["stage"] != "train" else "epoch", mininterval=0.5)
+            self.bar.n = ev.get("epoch") or ev.get("episode")
+            if "loss" in ev:
+                self.bar.set_postfix(loss=f"{ev['loss']:.4f}", refresh=False)
+            if "success_rate" in ev:
+                self.bar.set_postfix(success=f"{ev['success_rate']:.2f}", refresh=False)
+            self.bar.refresh()
+        elif kind == "stage" and ev["status"] in ("cached", "resumed"):
+            self.close()
+            print(f"{ev['stage']}: {ev['status']}", file=sys.stderr)
+        elif kind in ("done", "error"):
+            self.close()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+def cmd_run(args) -> int:
+    from c3dm.errors import UsageError
+    from c3dm.spec import SpecError, resolve
+
+    data = _load(args)
+    try:
+        resolve(data)
+    except SpecError as exc:
+        lines = "\n".join(f"  {d['path']}: {d['message']}" for d in exc.details)
+        raise UsageError(f"invalid run spec {args.spec}:\n{lines}") from None
+    from workers.run import execute
+
+    as_json = args.json or not sys.stdout.isatty()
+    if as_json:
+        # events own stdout: whatever the libraries print (pybullet writes its banner to fd 1)
+        # goes to stderr, so a reader sees nothing but JSON lines
+        sys.stdout.flush()
+        events = os.fdopen(os.dup(1), "w", buffering=1)
+        os.dup2(2, 1)
+
+        def emit(ev: dict) -> None:
+            events.write(json.dumps(ev) + "\n")
+    else:
+        emit = _Bars()
+    try:
+        metrics = execute(data, args.out, args.cache, emit)
+    except Exception as exc:  # the run failed: the reason is logged in the run folder
+        print(f"c3dm run: failed: {type(exc).__name__}: {exc} (see {args.out}/log.txt)",
+              file=sys.stderr)
+        return 1
+    finally:
+        if not as_json:
+            emit.close()
+    lo, hi = metrics["success_ci95"]
+    print(f"success {metrics['success_rate']:.3f} [{lo:.3f}, {hi:.3f}] over "
+          f"{metrics['episodes']} episodes; {metrics['wall_seconds']:.1f} s; {args.out}",
+          file=sys.stderr)
+    return 0
+
+
+def main(argv=None) -> int:
+    """``python -m workers.cli SPEC --out DIR``: the same as ``c3dm run``."""
+    from c3dm.cli import main as c3dm_main
+
+    return c3dm_main(["run", *(sys.argv[1:] if argv is None else argv)])
+
+
+if __name__ == "__main__":
+    sys.exit(main())
