@@ -1,0 +1,122 @@
+import subprocess
+import sys
+
+import pytest
+
+from c3dm.spec import (
+    FIELDS,
+    MODEL_FIELDS,
+    TASKS,
+    SpecError,
+    drop_inapplicable,
+    resolve,
+    run_key,
+    stage_keys,
+)
+
+
+@pytest.mark.parametrize(("spec", "path", "words"), [
+    ({"demoz": 30}, "demoz", "unknown field"),
+    ({"demos": "30"}, "demos", "valid integer"),
+    ({"demos": True}, "demos", "valid integer"),
+    ({"lr": "fast"}, "lr", "valid number"),
+    ({"drift": "no"}, "drift", "valid boolean"),
+    ({"demos": 0}, "demos", "greater than or equal to 1"),
+    ({"lr": -1e-3}, "lr", "greater than 0"),
+    ({"zoom_ratio": 1.5}, "zoom_ratio", "less than or equal to 1"),
+    ({"image_size": 50}, "image_size", "multiple of 16"),
+    ({"task": "stack-blocks"}, "task", "place-red-in-green"),
+    ({"method": "c3dm-mask"}, "method", "diffusion-policy"),
+    ({"method": "diffusion-policy", "constrain": "zoom"}, "constrain", "does not apply"),
+    ({"method": "conv-mlp", "drift": True}, "drift", "does not apply"),
+    ({"method": "c3dm", "constrain": "mask", "zoom_ratio": 0.3}, "zoom_ratio", "does not apply"),
+    ({"task": "synthetic", "backend": "mujoco"}, "backend", "does not apply"),
+    ({"task": "sweeping-piles", "distractors": "unseen"}, "distractors", "does not apply"),
+])
+def test_bad_specs_name_the_field_and_what_is_allowed(spec, path, words):
+    with pytest.raises(SpecError) as err:
+        resolve(spec)
+    assert [d["path"] for d in err.value.details] == [path]
+    assert words in err.value.details[0]["message"]
+    assert path in str(err.value)
+
+
+def test_several_problems_are_all_reported():
+    with pytest.raises(SpecError) as err:
+        resolve({"demos": -1, "seed": "x", "foo": 1})
+    assert sorted(d["path"] for d in err.value.details) == ["demos", "foo", "seed"]
+
+
+def test_profile_fills_defaults_and_inapplicable_fields_are_null():
+    quick = resolve({})
+    assert set(quick) == set(FIELDS)
+    assert quick["method"] == "c3dm" and quick["constrain"] == "zoom" and quick["drift"] is False
+    assert quick["eval_backend"] == quick["backend"] == "pybullet"
+    assert quick["noisy_samples"] == 1
+    paper = resolve({"profile": "paper", "method": "diffusion-policy"})
+    assert (paper["demos"], paper["batch_size"], paper["lr"]) == (1000, 100, 1e-4)
+    assert paper["noisy_samples"] == 10 and paper["constrain"] is None
+    ibc = resolve({"task": "synthetic", "method": "ibc"})
+    assert ibc["timesteps"] is None and ibc["backend"] is None and ibc["drift"] is None
+    assert resolve({"constrain": "mask"})["zoom_ratio"] is None
+
+
+def test_resolving_is_idempotent_and_the_key_is_canonical():
+    a = resolve({"demos": 10, "seed": 3})
+    assert resolve(a) == a
+    assert run_key(a) == run_key(resolve({"seed": 3, "demos": 10}))
+    assert run_key(a) != run_key(resolve({"demos": 10, "seed": 4}))
+    # spelling a default out is the same run
+    assert run_key(resolve({"demos": 30})) == run_key(resolve({}))
+
+
+def test_drop_inapplicable_collapses_grid_combinations():
+    a = resolve(drop_inapplicable({"method": "conv-mlp", "drift": True, "timesteps": 5}))
+    b = resolve(drop_inapplicable({"method": "conv-mlp", "drift": False, "timesteps": 10}))
+    assert run_key(a) == run_key(b)
+
+
+# A second valid value for every field (with a base where that field applies).
+BASE = {"task": "place-red-in-green", "method": "c3dm"}
+CHANGES = {
+    "task": "sweeping-piles", "method": "diffusion-policy", "profile": "paper",
+    "backend": "mujoco", "eval_backend": "mujoco", "observation": "depth",
+    "distractors": "unseen", "eval_distractors": "none", "constrain": "mask", "drift": True,
+    "timesteps": 5, "demos": 12, "epochs": 7, "batch_size": 16, "lr": 3e-4,
+    "noisy_samples": 4, "zoom_ratio": 0.3, "schedule": "cos2", "encoder_width": 32,
+    "image_size": 96, "eval_episodes": 20, "seed": 9,
+}
+EVAL_ONLY = {"timesteps", "eval_backend", "eval_distractors", "eval_episodes", "profile"}
+
+
+def test_every_field_has_a_change_case():
+    assert set(CHANGES) == set(FIELDS)
+
+
+@pytest.mark.parametrize("field", sorted(CHANGES))
+def test_stage_keys_change_exactly_when_their_fields_change(field):
+    base = resolve(BASE)
+    if field == "profile":  # the profile fills defaults: compare with the values pinned
+        changed = resolve({**BASE, **{k: base[k] for k in ("demos", "epochs", "batch_size",
+                                                           "lr", "encoder_width",
+                                                           "eval_episodes")}, "profile": "paper"})
+    else:
+        changed = resolve({**BASE, field: CHANGES[field]})
+    differs = {f for f in FIELDS if changed[f] != base[f]}
+    k0, k1 = stage_keys(base), stage_keys(changed)
+    assert k0["eval"] != k1["eval"] and run_key(base) != run_key(changed)
+    assert (k0["demos"] != k1["demos"]) == bool(differs & {"task", "backend", "demos", "seed",
+                                                           "distractors", "image_size"})
+    assert (k0["model"] != k1["model"]) == bool(differs & set(MODEL_FIELDS))
+    if field in EVAL_ONLY:
+        assert k0["model"] == k1["model"] and k0["demos"] == k1["demos"]
+
+
+def test_spec_module_is_torch_free_and_knows_every_task():
+    code = ("import sys, c3dm.spec; "
+            "bad = [m for m in ('torch', 'pybullet', 'mujoco', 'cv2') if m in sys.modules]; "
+            "assert not bad, bad")
+    subprocess.run([sys.executable, "-c", code], check=True)
+    from c3dm.sim import TASKS as SIM_TASKS
+
+    assert set(TASKS) == {"synthetic", *SIM_TASKS}
