@@ -18,8 +18,11 @@ The resolved spec's canonical JSON (sorted keys, no spaces) hashes to the run's 
 :func:`stage_keys`): the demonstrations on the task, simulator, count, seed, distractor set and
 image size (both observations are recorded in one file, so ``observation`` does not split
 them); the model on those plus everything that changes training; the evaluation on
-everything. ``timesteps``, ``eval_backend``, ``eval_distractors`` and ``eval_episodes`` only
-change the evaluation: a sweep over them trains once per seed.
+everything. ``timesteps``, ``eval_backend``, ``eval_distractors``, ``eval_episodes`` and
+``eval_split`` only change the evaluation: a sweep over them trains once per seed.
+
+``eval_split``: ``test`` (the held-out episodes every reported figure uses) or ``validation``
+(a disjoint range of episodes: choose settings there, never on ``test``).
 """
 
 from __future__ import annotations
@@ -57,6 +60,7 @@ PROFILES: dict[str, dict[str, Any]] = {
 COMMON_DEFAULTS: dict[str, Any] = {
     "backend": "pybullet", "observation": "rgb", "distractors": "seen", "constrain": "zoom",
     "drift": False, "timesteps": 10, "zoom_ratio": 0.2, "schedule": "linear", "seed": 0,
+    "eval_split": "test",
 }
 
 DEMO_FIELDS = ("task", "backend", "demos", "seed", "distractors", "image_size")
@@ -103,6 +107,7 @@ class RunSpec(BaseModel):
     encoder_width: int | None = Field(None, ge=4, le=256)
     image_size: int | None = Field(None, ge=32, le=256, multiple_of=16)
     eval_episodes: int | None = Field(None, ge=1, le=100_000)
+    eval_split: Literal["test", "validation"] | None = None
     seed: int | None = Field(None, ge=0, le=2**31 - 1)
 
 

@@ -75,12 +75,12 @@ class _Bars:
                 self.stage = ev["stage"]
                 self.bar = self.tqdm(total=total, desc=self.stage, unit="ep" if
                                      ev["stage"] != "train" else "epoch", mininterval=0.5)
-            self.bar.n = ev.get("epoch") or ev.get("episode")
+            done = ev.get("epoch") or ev.get("episode")
+            self.bar.update(done - self.bar.n)
             if "loss" in ev:
                 self.bar.set_postfix(loss=f"{ev['loss']:.4f}", refresh=False)
             if "success_rate" in ev:
                 self.bar.set_postfix(success=f"{ev['success_rate']:.2f}", refresh=False)
-            self.bar.refresh()
         elif kind == "stage" and ev["status"] in ("cached", "resumed"):
             self.close()
             print(f"{ev['stage']}: {ev['status']}", file=sys.stderr)

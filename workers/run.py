@@ -11,6 +11,7 @@
   killed in training continues from its last checkpoint;
 * **eval**: ``eval_episodes`` held-out episodes with seeds ``10**15 + i`` (the same episodes
   for every run, so methods and seeds are compared on identical scenes; never a demo seed),
+  or, with ``eval_split: validation``, ``2 * 10**15 + i`` (for choosing settings),
   one shot for pick-and-place tasks (``max_steps = 1``), the task's own horizon for pushing.
 
 The run folder (``out``) gets ``spec.json``, ``metrics.json`` (written last: its presence
@@ -43,6 +44,7 @@ from workers.cache import Cache, atomic_json, atomic_write, link_or_copy
 
 DEMO_SEED_STRIDE = 10**6
 EVAL_SEED0 = 10**15
+VALIDATION_SEED0 = 2 * 10**15
 RECORDED_EPISODES = 3  # episodes in fixation.rrd (the first one also in fixation.png)
 SYNTHETIC_METRES_PER_UNIT = 0.25  # the synthetic [-1, 1]^2 world read as a 0.5 m table
 EVAL_FILES = ("metrics.json", "episodes.jsonl", "fixation.rrd", "fixation.png", "rollouts.mcap")
@@ -125,7 +127,8 @@ def _evaluate_into(tmp: Path, r: dict, keys: dict, cache: Cache, log: RunLog) ->
     policy, train_info, model_reused, model_dir = _model(r, keys["model"], demos, cache, log)
     link_or_copy(model_dir / "train.jsonl", tmp / "train.jsonl")
     log.event(event="stage", stage="eval", status="start")
-    result = evaluate(policy, r, tmp, EVAL_SEED0, RECORDED_EPISODES,
+    seed0 = EVAL_SEED0 if r["eval_split"] == "test" else VALIDATION_SEED0
+    result = evaluate(policy, r, tmp, seed0, RECORDED_EPISODES,
                       SYNTHETIC_METRES_PER_UNIT, log)
     log.event(event="stage", stage="eval", status="done")
     metrics = {

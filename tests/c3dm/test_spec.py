@@ -84,9 +84,10 @@ CHANGES = {
     "distractors": "unseen", "eval_distractors": "none", "constrain": "mask", "drift": True,
     "timesteps": 5, "demos": 12, "epochs": 7, "batch_size": 16, "lr": 3e-4,
     "noisy_samples": 4, "zoom_ratio": 0.3, "schedule": "cos2", "encoder_width": 32,
-    "image_size": 96, "eval_episodes": 20, "seed": 9,
+    "image_size": 96, "eval_episodes": 20, "seed": 9, "eval_split": "validation",
 }
-EVAL_ONLY = {"timesteps", "eval_backend", "eval_distractors", "eval_episodes", "profile"}
+EVAL_ONLY = {"timesteps", "eval_backend", "eval_distractors", "eval_episodes", "eval_split",
+             "profile"}
 
 
 def test_every_field_has_a_change_case():
