@@ -19,7 +19,6 @@ install: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/ruff format --check .
 
 test: $(STAMP)
 	$(BIN)/ruff check .

@@ -44,7 +44,7 @@ TASKS: dict[str, dict[str, bool]] = {
 METHODS = ("c3dm", "diffusion-policy", "conv-mlp", "ibc")
 DIFFUSION_METHODS = ("c3dm", "diffusion-policy")
 BACKENDS = ("pybullet", "mujoco")
-DISTRACTORS = ("seen", "unseen", "none")
+DISTRACTORS = ("seen", "unseen", "mix", "none")  # mix: half the distractors unseen
 
 # Defaults by profile; ``noisy_samples`` by method (paper hyperparameter table: K = 1 for
 # C3DM zoom, 10 for C3DM-Mask and Diffusion Policy).
