@@ -1,0 +1,231 @@
+"""Result rows: their shape, loading them from run folders, and the axes a set of them spans.
+
+A **row** is one run (see the package docstring for the full shape)::
+
+    {"run_id": str, "status": "queued"|"running"|"succeeded"|"failed"|"cancelled",
+     "spec": {resolved RunSpec}, "metrics": {metrics.json} | None,
+     "episodes": [episodes.jsonl rows] | None, "train": [train.jsonl rows] | None,
+     "artifacts_url": "/runs/<id>/artifacts/", "fixation_png": bytes | None}
+
+Only ``run_id``, ``spec`` and ``metrics`` are needed; the rest are optional. A run whose
+``metrics`` is ``None`` (queued, running, failed) is listed but not aggregated.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
+
+# Display names of the models (method, constrain): the paper's names.
+MODEL_NAMES = {
+    ("c3dm", "zoom"): "C3DM", ("c3dm", "mask"): "C3DM-Mask",
+    ("diffusion-policy", None): "Diffusion Policy", ("conv-mlp", None): "Conv-MLP",
+    ("ibc", None): "IBC",
+}
+METHOD_NAMES = {"c3dm": "C3DM", "diffusion-policy": "Diffusion Policy",
+                "conv-mlp": "Conv-MLP", "ibc": "IBC"}
+# Inference order of axes: the first ones become rows, derived fields come last so that they
+# are dropped when another axis determines them (``noisy_samples`` follows ``constrain``).
+AXIS_PRIORITY = (
+    "method", "constrain", "task", "drift", "distractors", "eval_distractors", "backend",
+    "eval_backend", "observation", "demos", "timesteps", "epochs", "eval_episodes",
+    "batch_size", "lr", "encoder_width", "image_size", "schedule", "profile", "zoom_ratio",
+    "noisy_samples",
+)
+NOT_AXES = ("seed",)  # aggregated over, never an axis
+
+
+def is_finished(row: dict) -> bool:
+    return row.get("metrics") is not None and row.get("status", "succeeded") == "succeeded"
+
+
+def cell_spec(spec: dict) -> tuple:
+    """The part of a spec that names its cell: everything but the seed."""
+    return tuple(sorted((k, _hashable(v)) for k, v in spec.items() if k not in NOT_AXES))
+
+
+def _hashable(v: Any) -> Any:
+    return json.dumps(v, sort_keys=True) if isinstance(v, dict | list) else v
+
+
+def axis_value(spec: dict, axes: Sequence[str]) -> tuple:
+    return tuple(spec.get(a) for a in axes)
+
+
+def label(axes: Sequence[str], values: Sequence[Any]) -> str:
+    """A cell label: ``("method", "constrain"), ("c3dm", "mask")`` -> ``"C3DM-Mask"``."""
+    pairs = dict(zip(axes, values, strict=True))
+    parts = []
+    if "method" in pairs:
+        m, c = pairs.pop("method"), pairs.pop("constrain", None)
+        parts.append(MODEL_NAMES.get((m, c), METHOD_NAMES.get(m, str(m))
+                                     + (f" ({c})" if c else "")))
+    for axis, v in pairs.items():
+        parts.append(value_label(axis, v))
+    return " · ".join(parts) if parts else "all runs"
+
+
+def value_label(axis: str, v: Any) -> str:
+    if axis == "drift" and isinstance(v, bool):
+        return "drift" if v else "no drift"
+    if axis == "method":
+        return METHOD_NAMES.get(v, str(v))
+    if isinstance(v, bool):
+        return f"{axis} {'on' if v else 'off'}"
+    if v is None:
+        return "n/a"
+    return str(v)
+
+
+def axes_title(axes: Sequence[str]) -> str:
+    names = ["model" if a == "method" and "constrain" in axes else a for a in axes
+             if not (a == "constrain" and "method" in axes)]
+    return " · ".join(names) if names else ""
+
+
+def varying(specs: Iterable[dict]) -> list[str]:
+    """Spec fields that take more than one value (the seed excluded), in priority order."""
+    seen: dict[str, set] = {}
+    for s in specs:
+        for k, v in s.items():
+            if k not in NOT_AXES:
+                seen.setdefault(k, set()).add(_hashable(v))
+    out = [k for k, vals in seen.items() if len(vals) > 1]
+    order = {k: i for i, k in enumerate(AXIS_PRIORITY)}
+    return sorted(out, key=lambda k: (order.get(k, len(order)), k))
+
+
+def determined(field: str, by: Sequence[str], specs: Sequence[dict]) -> bool:
+    """Whether ``field``'s value is a function of the values of the fields ``by``."""
+    seen: dict[tuple, Any] = {}
+    for s in specs:
+        key = axis_value(s, by)
+        v = _hashable(s.get(field))
+        if seen.setdefault(key, v) != v:
+            return False
+    return True
+
+
+def explaining_axes(specs: Sequence[dict], given: Sequence[str] = ()) -> list[str]:
+    """The varying fields not determined by ``given`` nor by the ones kept before them."""
+    kept = list(given)
+    for f in varying(specs):
+        if f not in kept and not determined(f, kept, specs):
+            kept.append(f)
+    return [f for f in kept if f not in given]
+
+
+def sort_values(axes: Sequence[str], values: Iterable[tuple],
+                order: dict[str, list] | None = None) -> list[tuple]:
+    """Distinct axis values, in the sweep's grid order where known, else naturally."""
+    order = order or {}
+    model_order = list(MODEL_NAMES)
+
+    def key(vals: tuple):
+        out = []
+        for a, v in zip(axes, vals, strict=True):
+            if a in order and v in order[a]:
+                out.append((0, order[a].index(v), ""))
+            elif a == "method":
+                m = [i for i, (mm, _) in enumerate(model_order) if mm == v]
+                out.append((0, m[0] if m else 99, str(v)))
+            elif a == "constrain":
+                out.append((0, ["zoom", "mask", None].index(v) if v in ("zoom", "mask", None)
+                            else 9, str(v)))
+            elif isinstance(v, bool):
+                out.append((0, int(v), ""))
+            elif isinstance(v, int | float):
+                out.append((0, v, ""))
+            else:
+                out.append((1, 0, str(v)))
+        return out
+
+    return sorted(set(values), key=key)
+
+
+def is_numeric(axis: str, specs: Sequence[dict]) -> bool:
+    vals = {s.get(axis) for s in specs}
+    return len(vals) > 1 and all(isinstance(v, int | float) and not isinstance(v, bool)
+                                 for v in vals)
+
+
+# --- loading run folders ----------------------------------------------------------------
+
+def _read_jsonl(path: Path) -> list[dict] | None:
+    if not path.exists():
+        return None
+    out = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        if line.strip():
+            out.append(json.loads(line))
+    return out
+
+
+def is_run_folder(p: Path) -> bool:
+    """``spec.json`` and the run's log or metrics (a lone spec file is an input, not a run)."""
+    return (p / "spec.json").is_file() and ((p / "log.txt").is_file()
+                                            or (p / "metrics.json").is_file())
+
+
+def run_folders(paths: Iterable[str | Path]) -> list[Path]:
+    """Run folders (holding ``spec.json``) at or below each path, sorted, without repeats."""
+    found: list[Path] = []
+    for p in map(Path, paths):
+        if is_run_folder(p):
+            found.append(p)
+        elif p.is_dir():
+            found += sorted(q.parent for q in p.rglob("spec.json")
+                            if "cache" not in q.parts and is_run_folder(q.parent))
+    out, seen = [], set()
+    for p in found:
+        r = p.resolve()
+        if r not in seen:
+            seen.add(r)
+            out.append(p)
+    return out
+
+
+def row_from_run_folder(path: str | Path, run_id: str | None = None,
+                        with_images: bool = True) -> dict:
+    """One row from a run folder written by ``c3dm run`` (``workers/run.py``)."""
+    path = Path(path)
+    spec = json.loads((path / "spec.json").read_text(encoding="utf-8"))
+    metrics_path = path / "metrics.json"
+    metrics = json.loads(metrics_path.read_text(encoding="utf-8")) \
+        if metrics_path.exists() else None
+    if metrics is not None:
+        status = "succeeded"
+    else:
+        log = path / "log.txt"
+        status = "failed" if log.exists() and "failed:" in log.read_text(errors="replace") \
+            else "running"
+    png = path / "fixation.png"
+    artifacts = sorted(p.name for p in path.iterdir() if p.is_file())
+    return {
+        "run_id": run_id or path.name, "status": status, "spec": spec, "metrics": metrics,
+        "episodes": _read_jsonl(path / "episodes.jsonl"),
+        "train": _read_jsonl(path / "train.jsonl"),
+        "artifacts_url": f"{path.as_posix().rstrip('/')}/", "artifacts": artifacts,
+        "fixation_png": png.read_bytes() if with_images and png.exists() else None,
+        "folder": str(path),
+    }
+
+
+def rows_from_run_folders(paths: Iterable[str | Path], with_images: bool = True) -> list[dict]:
+    """Rows from run folders, or from folders holding run folders (searched recursively).
+
+    ``run_id`` is the folder's name (made unique with ``-2``, ``-3`` ... where two share one);
+    ``artifacts_url`` is the folder itself, so a page written next to it links to its files.
+    """
+    rows, ids = [], set()
+    for p in run_folders(paths):
+        rid, k = p.name, 2
+        while rid in ids:
+            rid, k = f"{p.name}-{k}", k + 1
+        ids.add(rid)
+        rows.append(row_from_run_folder(p, rid, with_images))
+    return rows

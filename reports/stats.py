@@ -1,0 +1,203 @@
+"""Aggregation over seeds and the bootstrap: a cell's mean, std, counts and 95 % interval,
+and the comparison of two cells.
+
+A cell is the set of finished runs that share every spec field but the seed. Its **mean** is
+the mean over runs of each run's metric (``metrics[metric]``); its **std** the sample standard
+deviation over runs (``ddof=1``; ``None`` for one run).
+
+The **interval** is a two-stage (hierarchical) percentile bootstrap, ``n_boot`` = 2000 draws:
+each draw resamples the runs (seeds) with replacement and, inside each drawn run, its
+evaluation episodes with replacement, and takes the mean over runs of the per-run means. So it
+holds both sources of noise, seed-to-seed and episode-to-episode; with one run it is an
+episode bootstrap. Episodes come from ``episodes.jsonl`` (``success`` for ``success_rate``,
+``reward`` for ``mean_reward``, the error columns for the error metrics); when a row has no
+episodes, ``success_rate``'s are rebuilt from ``metrics["successes"]`` of
+``metrics["episodes"]`` (success is 0/1, so that is exact), and other metrics fall back to a
+bootstrap over runs only. 0/1 episodes are resampled as a binomial draw (the same
+distribution, without materialising the indices). The random generator is
+``numpy.random.default_rng(seed)`` made afresh for every call, so a cell's interval depends on
+its runs only: the same rows give the same numbers, in any order and on any machine.
+
+:func:`compare` bootstraps two cells independently (one generator, two streams) and gives the
+difference ``a - b`` with its percentile interval; the gap is called real when the interval
+excludes 0. The comparison is unpaired even though every run is evaluated on the same
+episode seeds: conservative, and valid when the two cells' episodes differ.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from reports.rows import is_finished
+
+N_BOOT = 2000
+LEVEL = 0.95
+# metric -> its column in episodes.jsonl (metrics without one: bootstrap over runs only)
+EPISODE_KEYS = {
+    "success_rate": "success", "mean_reward": "reward",
+    "pick_pos_err_cm": "pick_pos_err_cm", "pick_rot_err_deg": "pick_rot_err_deg",
+    "place_pos_err_cm": "place_pos_err_cm", "place_rot_err_deg": "place_rot_err_deg",
+}
+LOWER_IS_BETTER = {
+    "pick_pos_err_cm", "pick_rot_err_deg", "place_pos_err_cm", "place_rot_err_deg",
+    "infer_ms_per_action", "train_seconds", "final_loss", "wall_seconds",
+}
+PERCENT = {"success_rate"}  # shown in %
+
+
+@dataclass
+class CellStats:
+    """One cell: ``values`` (one per finished run, in ``seeds`` order), the mean over them,
+    the std over seeds, the runs and episodes counted and the bootstrap interval."""
+
+    metric: str
+    n_runs: int = 0
+    n_episodes: int = 0
+    mean: float | None = None
+    std: float | None = None
+    ci95: tuple[float, float] | None = None
+    values: list[float] = field(default_factory=list)
+    seeds: list[int | None] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["ci95"] = list(self.ci95) if self.ci95 is not None else None
+        return d
+
+
+@dataclass
+class Comparison:
+    """``a - b`` with its bootstrap interval; ``real``: the interval excludes 0."""
+
+    metric: str
+    a: CellStats
+    b: CellStats
+    diff: float | None
+    ci95: tuple[float, float] | None
+    real: bool
+
+    def to_dict(self) -> dict:
+        return {"metric": self.metric, "diff": self.diff,
+                "ci95": list(self.ci95) if self.ci95 else None, "real": self.real,
+                "a": self.a.to_dict(), "b": self.b.to_dict()}
+
+
+def higher_is_better(metric: str) -> bool:
+    return metric not in LOWER_IS_BETTER
+
+
+def run_value(row: dict, metric: str) -> float | None:
+    m = row.get("metrics") or {}
+    v = m.get(metric)
+    return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else None
+
+
+def episode_values(row: dict, metric: str) -> np.ndarray | None:
+    """The per-episode values behind a run's metric, or ``None`` where there are none."""
+    key = EPISODE_KEYS.get(metric)
+    if key is None:
+        return None
+    eps = row.get("episodes")
+    if eps:
+        vals = [e.get(key) for e in eps]
+        if all(isinstance(v, int | float) for v in vals):
+            return np.asarray(vals, dtype=float)
+        return None
+    m = row.get("metrics") or {}
+    if metric == "success_rate" and isinstance(m.get("episodes"), int) and m["episodes"] > 0 \
+            and isinstance(m.get("successes"), int):
+        n, k = m["episodes"], m["successes"]
+        return np.concatenate([np.ones(k), np.zeros(n - k)])
+    return None
+
+
+def _per_run(rows: Sequence[dict], metric: str):
+    runs = []
+    for r in rows:
+        if not is_finished(r):
+            continue
+        v = run_value(r, metric)
+        if v is None:
+            continue
+        runs.append((v, episode_values(r, metric), (r.get("spec") or {}).get("seed")))
+    return runs
+
+
+def _replicates(runs, n_boot: int, rng: np.random.Generator) -> np.ndarray:
+    """``n_boot`` bootstrap replicates of the mean over runs (two-stage resampling)."""
+    s = len(runs)
+    inner = np.empty((s, n_boot, s))
+    for i, (v, eps, _) in enumerate(runs):
+        if eps is None or len(eps) == 0:
+            inner[i] = v
+        elif np.isin(eps, (0.0, 1.0)).all():
+            inner[i] = rng.binomial(len(eps), eps.mean(), (n_boot, s)) / len(eps)
+        else:
+            inner[i] = eps[rng.integers(0, len(eps), (n_boot, s, len(eps)))].mean(-1)
+    pick = rng.integers(0, s, (n_boot, s)) if s > 1 else np.zeros((n_boot, 1), dtype=int)
+    chosen = inner[pick, np.arange(n_boot)[:, None], np.arange(s)[None, :]]
+    return chosen.mean(axis=1)
+
+
+def _interval(reps: np.ndarray, level: float) -> tuple[float, float]:
+    a = (1 - level) / 2
+    lo, hi = np.quantile(reps, [a, 1 - a])
+    return float(lo), float(hi)
+
+
+def _stats(runs, metric: str) -> CellStats:
+    values = [v for v, _, _ in runs]
+    n_eps = sum(len(e) for _, e, _ in runs if e is not None)
+    return CellStats(
+        metric=metric, n_runs=len(runs), n_episodes=int(n_eps),
+        mean=float(np.mean(values)) if values else None,
+        std=float(np.std(values, ddof=1)) if len(values) > 1 else None,
+        values=values, seeds=[s for _, _, s in runs])
+
+
+def aggregate(rows: Sequence[dict], metric: str = "success_rate", n_boot: int = N_BOOT,
+              seed: int = 0, level: float = LEVEL) -> CellStats:
+    """The statistics of one cell from its rows (unfinished rows are skipped)."""
+    runs = _per_run(rows, metric)
+    out = _stats(runs, metric)
+    if runs:
+        out.ci95 = _interval(_replicates(runs, n_boot, np.random.default_rng(seed)), level)
+    return out
+
+
+def compare(rows_a: Sequence[dict], rows_b: Sequence[dict], metric: str = "success_rate",
+            n_boot: int = N_BOOT, seed: int = 0, level: float = LEVEL) -> Comparison:
+    """Cell ``a`` against cell ``b``: ``diff = mean(a) - mean(b)`` and its interval."""
+    ra, rb = _per_run(rows_a, metric), _per_run(rows_b, metric)
+    rng = np.random.default_rng(seed)
+    a, b = aggregate(rows_a, metric, n_boot, seed, level), aggregate(rows_b, metric, n_boot,
+                                                                   seed, level)
+    if not ra or not rb:
+        return Comparison(metric, a, b, None, None, False)
+    reps = _replicates(ra, n_boot, rng) - _replicates(rb, n_boot, rng)
+    lo, hi = _interval(reps, level)
+    return Comparison(metric, a, b, a.mean - b.mean, (lo, hi), lo > 0 or hi < 0)
+
+
+def fmt(metric: str, x: float | None, digits: int | None = None) -> str:
+    """A value as shown: success in % with one decimal, others with 3 significant digits."""
+    if x is None:
+        return "—"
+    if metric in PERCENT:
+        return f"{100 * x:.{1 if digits is None else digits}f}"
+    if digits is not None:
+        return f"{x:.{digits}f}"
+    return f"{x:.3g}"
+
+
+def unit(metric: str) -> str:
+    if metric in PERCENT:
+        return "%"
+    for suffix, u in (("_cm", "cm"), ("_deg", "°"), ("_ms_per_action", "ms"),
+                      ("_seconds", "s"), ("_per_s", "/s")):
+        if metric.endswith(suffix):
+            return u
+    return ""
