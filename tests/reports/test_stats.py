@@ -1,0 +1,81 @@
+"""Aggregation over seeds against hand-computed values; the bootstrap interval's coverage."""
+
+import math
+
+import numpy as np
+import pytest
+from conftest import make_row, outcomes
+
+from reports.stats import aggregate, compare, fmt
+
+
+def _three():
+    return [make_row(f"r{s}", {"task": "synthetic", "seed": s}, outcomes(k, 10))
+            for s, k in enumerate((5, 7, 6))]
+
+
+def test_mean_std_counts_by_hand():
+    s = aggregate(_three())
+    assert s.n_runs == 3 and s.n_episodes == 30
+    assert s.mean == pytest.approx(0.6)
+    assert s.std == pytest.approx(0.1)  # sqrt((0.01 + 0.01 + 0) / 2)
+    assert s.values == pytest.approx([0.5, 0.7, 0.6]) and s.seeds == [0, 1, 2]
+    lo, hi = s.ci95
+    assert 0.35 < lo < 0.6 < hi < 0.85
+
+
+def test_non_binary_metric_and_one_run():
+    rows = _three()
+    # pick_pos_err_cm of each run: mean of 1..10 = 5.5
+    s = aggregate(rows, "pick_pos_err_cm")
+    assert s.mean == pytest.approx(5.5) and s.std == pytest.approx(0.0)
+    assert s.ci95[0] < 5.5 < s.ci95[1]
+    one = aggregate(rows[:1])
+    assert one.n_runs == 1 and one.std is None and one.mean == pytest.approx(0.5)
+    # a metric without episodes: bootstrap over runs only (all equal here)
+    t = aggregate(rows, "train_seconds")
+    assert t.mean == 10.0 and t.ci95 == (10.0, 10.0) and t.n_episodes == 0
+
+
+def test_success_rebuilt_from_counts_without_episodes():
+    rows = [{**r, "episodes": None} for r in _three()]
+    a, b = aggregate(rows), aggregate(_three())
+    assert a.n_episodes == 30 and a.mean == b.mean
+    assert a.ci95 == pytest.approx(b.ci95, abs=0.05)
+
+
+def test_unfinished_rows_are_skipped_and_results_deterministic():
+    rows = _three() + [make_row("q", {"task": "synthetic", "seed": 9}, [], status="running")]
+    a, b = aggregate(rows), aggregate(list(reversed(rows)))
+    assert a.n_runs == 3 and a.ci95 == b.ci95 and a.mean == b.mean
+    assert aggregate([]).mean is None and aggregate([]).ci95 is None
+
+
+def test_compare_real_gap_and_no_gap():
+    hi = [make_row(f"h{s}", {"task": "synthetic", "seed": s}, outcomes(k, 50))
+          for s, k in enumerate((40, 42, 38))]
+    lo = [make_row(f"l{s}", {"task": "synthetic", "drift": True, "seed": s}, outcomes(k, 50))
+          for s, k in enumerate((15, 18, 12))]
+    c = compare(hi, lo)
+    assert c.diff == pytest.approx((120 - 45) / 150) and c.real
+    assert c.ci95[0] > 0
+    same = compare(hi, hi)  # independent streams: the interval has width
+    assert same.diff == 0 and not same.real and same.ci95[0] < 0 < same.ci95[1]
+    assert not compare(hi, []).real and compare(hi, []).diff is None
+
+
+@pytest.mark.parametrize("p,seeds,n", [(0.7, 3, 40), (0.4, 1, 60)])
+def test_interval_covers_the_truth(p, seeds, n):
+    rng = np.random.default_rng(123)
+    hits, trials = 0, 200
+    for t in range(trials):
+        rows = [make_row(f"e{t}-{s}", {"task": "synthetic", "seed": s},
+                         list(rng.random(n) < p)) for s in range(seeds)]
+        lo, hi = aggregate(rows, n_boot=600, seed=t).ci95
+        hits += lo <= p <= hi
+    assert hits / trials >= 0.90, hits / trials
+
+
+def test_fmt():
+    assert fmt("success_rate", 0.5) == "50.0" and fmt("pick_pos_err_cm", 1.23456) == "1.23"
+    assert fmt("success_rate", None) == "—" and not math.isnan(0.0)
