@@ -123,6 +123,8 @@ def _per_run(rows: Sequence[dict], metric: str):
         if v is None:
             continue
         runs.append((v, episode_values(r, metric), (r.get("spec") or {}).get("seed")))
+    # a fixed order (by seed, then value), so that the draws do not depend on the rows' order
+    runs.sort(key=lambda x: (x[2] is None, x[2] or 0, x[0]))
     return runs
 
 
