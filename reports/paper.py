@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from reports.stats import aggregate, compare
 
 PAPER_SOURCE = "shared/paper/c3dm.tex"
+PRG = {"task": "place-red-in-green"}  # every simulated number below is on this task
 
 PAPER_TABLES: dict[str, dict] = {
     "drift-ablation": {
@@ -26,13 +27,13 @@ PAPER_TABLES: dict[str, dict] = {
         "metric": "success_rate",
         "cells": [
             {"label": "C3DM, drift", "value": 0.60,
-             "match": {"method": "c3dm", "constrain": "zoom", "drift": True}},
+             "match": {**PRG, "method": "c3dm", "constrain": "zoom", "drift": True}},
             {"label": "C3DM, no drift", "value": 0.79,
-             "match": {"method": "c3dm", "constrain": "zoom", "drift": False}},
+             "match": {**PRG, "method": "c3dm", "constrain": "zoom", "drift": False}},
             {"label": "C3DM-Mask, drift", "value": 0.40,
-             "match": {"method": "c3dm", "constrain": "mask", "drift": True}},
+             "match": {**PRG, "method": "c3dm", "constrain": "mask", "drift": True}},
             {"label": "C3DM-Mask, no drift", "value": 0.47,
-             "match": {"method": "c3dm", "constrain": "mask", "drift": False}},
+             "match": {**PRG, "method": "c3dm", "constrain": "mask", "drift": False}},
         ],
     },
     "unseen-distractors": {
@@ -42,15 +43,15 @@ PAPER_TABLES: dict[str, dict] = {
         "metric": "success_rate",
         "cells": [
             {"label": "Diffusion Policy, 50 % unseen", "value": 0.417, "std": 0.05,
-             "match": {"method": "diffusion-policy", "eval_distractors": "mix"},
+             "match": {**PRG, "method": "diffusion-policy", "eval_distractors": "mix"},
              "note": "50 % unseen is the task's 'mix' set, which RunSpec does not offer yet"},
             {"label": "Diffusion Policy, 100 % unseen", "value": 0.333, "std": 0.10,
-             "match": {"method": "diffusion-policy", "eval_distractors": "unseen"}},
+             "match": {**PRG, "method": "diffusion-policy", "eval_distractors": "unseen"}},
             {"label": "C3DM, 50 % unseen", "value": 0.85, "std": 0.04,
-             "match": {"method": "c3dm", "constrain": "zoom", "eval_distractors": "mix"},
+             "match": {**PRG, "method": "c3dm", "constrain": "zoom", "eval_distractors": "mix"},
              "note": "50 % unseen is the task's 'mix' set, which RunSpec does not offer yet"},
             {"label": "C3DM, 100 % unseen", "value": 0.90, "std": 0.04,
-             "match": {"method": "c3dm", "constrain": "zoom", "eval_distractors": "unseen"}},
+             "match": {**PRG, "method": "c3dm", "constrain": "zoom", "eval_distractors": "unseen"}},
         ],
     },
     "sample-efficiency": {
@@ -60,12 +61,13 @@ PAPER_TABLES: dict[str, dict] = {
         "metric": "success_rate",
         "cells": [
             {"label": "C3DM, 30 demos", "value": 0.90, "approx": True,
-             "match": {"method": "c3dm", "constrain": "zoom", "demos": 30}},
+             "match": {**PRG, "method": "c3dm", "constrain": "zoom", "demos": 30}},
         ],
         "claims": [
             {"label": "C3DM beats Diffusion Policy at 30 demos", "better": {"method": "c3dm",
              "constrain": "zoom", "demos": 30}, "worse": {"method": "diffusion-policy",
-                                                          "demos": 30}},
+                                                          "demos": 30},
+             "task": "place-red-in-green"},
         ],
     },
     "timesteps": {
@@ -144,8 +146,9 @@ def _claim(rows: Sequence[dict], metric: str, cl: dict) -> dict:
         if cl["direction"] != "rising":
             cmp = compare(lo_rows, hi_rows, metric)
     else:
-        better = [r for r in rows if _matches(r["spec"], cl["better"])]
-        worse = [r for r in rows if _matches(r["spec"], cl["worse"])]
+        task = {"task": cl["task"]} if "task" in cl else {}
+        better = [r for r in rows if _matches(r["spec"], {**cl["better"], **task})]
+        worse = [r for r in rows if _matches(r["spec"], {**cl["worse"], **task})]
         cmp = compare(better, worse, metric)
         detail = "better − worse"
     if cmp.diff is None:

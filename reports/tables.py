@@ -194,8 +194,9 @@ def _mark_best(t: Table, groups: dict, n_boot: int, seed: int) -> None:
             continue
         col.sort(key=lambda x: -sign * x[1].stats.mean)
         top = col[0][1].stats.mean
-        for _, c in col:
-            c.best = c.stats.mean == top
+        if col[-1][1].stats.mean != top:  # all tied: nothing is best
+            for _, c in col:
+                c.best = c.stats.mean == top
         (best_rk, _), (second_rk, _) = col[0], col[1]
         cmp: Comparison = compare(groups[(best_rk, ck)], groups[(second_rk, ck)], t.metric,
                                   n_boot, seed)

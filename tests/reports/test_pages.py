@@ -108,3 +108,25 @@ def test_exports(drift_rows):
     assert "| C3DM, no drift | 79.0 % |" in md
     assert export(rep, "csv").startswith("panel,row,column")
     assert '"paper_check"' in export(rep, "json") and "\\toprule" in export(rep, "tex")
+
+
+def test_paper_check_verdicts():
+    from conftest import outcomes
+
+    from reports.paper import paper_check
+
+    prg = {"task": "place-red-in-green", "profile": "paper"}
+    rows = [make_row(f"n{s}", {**prg, "drift": False, "seed": s}, outcomes(k, 20))
+            for s, k in enumerate((16, 15, 17))]
+    rows += [make_row(f"d{s}", {**prg, "drift": True, "seed": s}, outcomes(k, 20))
+             for s, k in enumerate((2, 3, 1))]
+    p = paper_check(rows, "drift-ablation")
+    cells = {c["label"]: c for c in p["cells"]}
+    assert cells["C3DM, no drift"]["verdict"].startswith("consistent")
+    assert cells["C3DM, drift"]["verdict"] == "below the paper"
+    assert cells["C3DM-Mask, drift"]["verdict"] == "not in this sweep"
+    assert p["profiles"] == ["paper"] and "tab:drift-ablation" in p["citation"]
+    rising = [make_row(f"t{t}-{s}", {**prg, "timesteps": t, "seed": s}, outcomes(k, 30))
+              for t, k in ((1, 5), (10, 25)) for s in (0, 1)]
+    (claim,) = paper_check(rising, "timesteps")["claims"]
+    assert claim["holds"] and claim["verdict"] == "holds"
