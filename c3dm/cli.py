@@ -16,7 +16,7 @@ import sys
 
 from c3dm.errors import UsageError
 
-COMMAND_MODULES = ("c3dm.bench_synthetic", "c3dm.sim.cli", "workers.cli")
+COMMAND_MODULES = ("c3dm.bench_synthetic", "c3dm.sim.cli", "workers.cli", "service.cli")
 __all__ = ["UsageError", "build_parser", "main"]
 
 

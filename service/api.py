@@ -1,0 +1,336 @@
+"""The route handlers: ``handler(request) -> Response``; errors raise :class:`ApiError`.
+
+Handlers are plain functions over the store; :mod:`service.routes` maps paths to them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import secrets
+import time
+
+from service import artifacts
+from service.errors import ApiError, not_found
+from service.store import DONE, STATUSES, dumps, refresh_sweep
+from service.sweeps import expand, validate
+
+MAX_EVENTS = 1000
+
+
+def _resp(status, body, **kw):
+    from service.app import Response
+
+    return Response(status, body, **kw)
+
+
+def _id(req, kind: str) -> str:
+    from service.routes import ID_RE
+
+    ident = req.params["id"]
+    if not ID_RE.match(ident):
+        raise not_found(kind, ident)
+    return ident
+
+
+def _int_arg(req, name: str, default: int, lo: int, hi: int) -> int:
+    value = req.arg(name)
+    if value is None:
+        return default
+    if not value.isdigit() or not lo <= int(value) <= hi:
+        raise ApiError(400, "invalid_query", f"{name} must be an integer in [{lo}, {hi}]",
+                       [{"path": f"query.{name}", "message": f"got {value!r}"}])
+    return int(value)
+
+
+def _status_arg(req) -> str | None:
+    value = req.arg("status")
+    if value is not None and value not in STATUSES:
+        raise ApiError(400, "invalid_query", "unknown status",
+                       [{"path": "query.status", "message": f"got {value!r}; one of "
+                                                            f"{', '.join(STATUSES)}"}])
+    return value
+
+
+def _cursor_arg(req) -> int | None:
+    value = req.arg("cursor")
+    if value is None:
+        return None
+    if not value.isdigit():
+        raise ApiError(400, "invalid_query", "bad cursor",
+                       [{"path": "query.cursor", "message": "pass next_cursor unchanged"}])
+    return int(value)
+
+
+# -- service --------------------------------------------------------------------------------
+def healthz(req):
+    store = req.app.store
+    version = store.read().execute("SELECT max(version) FROM schema_migrations").fetchone()[0]
+    disp = req.app.dispatcher
+    return _resp(200, {"status": "ok", "schema_version": version, "workers": disp.workers,
+                       "busy": disp.busy()})
+
+
+def metrics(req):
+    return _resp(200, req.app.metrics.render(req.app),
+                 content_type="text/plain; version=0.0.4; charset=utf-8")
+
+
+def openapi(req):
+    from service.openapi import document
+
+    return _resp(200, document())
+
+
+# -- sweeps ---------------------------------------------------------------------------------
+def _summary(sweep: dict) -> dict:
+    return {"id": sweep["id"], "name": sweep["name"], "status": sweep["status"],
+            "runs_total": sweep["runs_total"], "runs_new": sweep["runs_new"],
+            "runs_reused": sweep["runs_reused"], "created_at": sweep["created_at"],
+            "finished_at": sweep["finished_at"]}
+
+
+def create_sweep(req):
+    body = req.json()
+    if body is None:
+        raise ApiError(400, "invalid_json", "the body is empty: send a SweepSpec",
+                       [{"path": "(body)", "message": "empty"}])
+    idem = req.headers.get("Idempotency-Key")
+    if idem is not None and not (0 < len(idem) <= 200 and idem.isprintable()):
+        raise ApiError(400, "bad_request", "bad Idempotency-Key",
+                       [{"path": "headers.Idempotency-Key", "message": "1 to 200 printable "
+                                                                       "characters"}])
+    spec = validate(body)
+    runs = expand(spec)  # everything is checked before anything is written
+    digest = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+    store, now = req.app.store, time.time()
+    time_limit = spec.time_limit_s or req.app.config.time_limit_s
+    with store.tx() as c:
+        if idem is not None:
+            old = c.execute("SELECT * FROM sweeps WHERE idempotency_key = ?", (idem,)).fetchone()
+            if old is not None:
+                if old["request_hash"] != digest:
+                    raise ApiError(409, "idempotency_conflict", "this Idempotency-Key was used "
+                                   "for a different sweep", [{"path": "headers.Idempotency-Key",
+                                                              "message": f"used by {old['id']}"}])
+                return _resp(201, _summary(dict(old)), headers={
+                    "Location": f"/sweeps/{old['id']}", "Idempotent-Replayed": "true"})
+        sweep_id = "sw_" + secrets.token_hex(6)
+        rows, reused = [], 0
+        for key, resolved in runs:
+            run_id = "run_" + secrets.token_hex(6)
+            done = None if spec.force else c.execute(
+                "SELECT id, dir, metrics FROM runs WHERE key = ? AND status = 'succeeded' AND "
+                "reused_from IS NULL ORDER BY finished_at LIMIT 1", (key,)).fetchone()
+            if done is not None:
+                reused += 1
+                rows.append((run_id, sweep_id, key, dumps(resolved), "succeeded", 0, done["id"],
+                             done["dir"], spec.max_attempts, time_limit,
+                             dumps({"fraction": 1.0, "reused": True}), done["metrics"], now,
+                             None, now))
+            else:
+                rows.append((run_id, sweep_id, key, dumps(resolved), "queued", int(spec.force),
+                             None, f"runs/{run_id}", spec.max_attempts, time_limit, None, None,
+                             now, now, None))
+        c.execute("INSERT INTO sweeps (id, name, status, spec, report, idempotency_key, "
+                  "request_hash, runs_total, runs_new, runs_reused, created_at, updated_at) "
+                  "VALUES (?, ?, 'queued', ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                  (sweep_id, spec.name, dumps(spec.model_dump()), dumps(spec.report.model_dump()),
+                   idem, digest, len(rows), len(rows) - reused, reused, now, now))
+        c.executemany("INSERT INTO runs (id, sweep_id, key, spec, status, force, reused_from, "
+                      "dir, max_attempts, time_limit_s, progress, metrics, created_at, "
+                      "queued_at, finished_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, "
+                      "?, ?)", rows)
+        refresh_sweep(c, sweep_id, now)
+        sweep = dict(c.execute("SELECT * FROM sweeps WHERE id = ?", (sweep_id,)).fetchone())
+    req.app.dispatcher.wake()
+    return _resp(201, _summary(sweep), headers={"Location": f"/sweeps/{sweep_id}"})
+
+
+def _counts(store, sweep_id: str) -> dict[str, int]:
+    rows = store.read().execute("SELECT status, count(*) FROM runs WHERE sweep_id = ? GROUP BY "
+                                "status", (sweep_id,)).fetchall()
+    got = dict(rows)
+    return {s: got.get(s, 0) for s in STATUSES}
+
+
+def sweep_view(app, sweep: dict) -> dict:
+    """A sweep with counts by status, progress fraction and ETA (seconds, or null)."""
+    store = app.store
+    counts = _counts(store, sweep["id"])
+    total = sweep["runs_total"] or 1
+    running = store.all("SELECT progress, started_at FROM runs WHERE sweep_id = ? AND status = "
+                        "'running'", (sweep["id"],))
+    fractions = [(r["progress"] or {}).get("fraction", 0.0) for r in running]
+    finished = sum(counts[s] for s in DONE)
+    progress = (finished + sum(fractions)) / total
+    # ETA: mean wall time of this sweep's own finished runs (else running ones' pace), spread
+    # over the workers the remaining runs can use
+    mean = store.read().execute(
+        "SELECT avg(finished_at - started_at) FROM runs WHERE sweep_id = ? AND status = "
+        "'succeeded' AND reused_from IS NULL", (sweep["id"],)).fetchone()[0]
+    now = time.time()
+    if mean is None:
+        paces = [(now - r["started_at"]) / f for r, f in zip(running, fractions, strict=True)
+                 if r["started_at"] and f >= 0.05]
+        mean = sum(paces) / len(paces) if paces else None
+    eta = None
+    left = counts["queued"] + sum(1 - f for f in fractions)
+    if counts["queued"] + counts["running"] == 0:
+        eta = 0.0
+    elif mean is not None:
+        lanes = max(1, min(app.dispatcher.workers, counts["queued"] + counts["running"]))
+        eta = round(left * mean / lanes, 1)
+    return {**_summary(sweep), "spec": sweep["spec"], "report": sweep["report"],
+            "counts": counts, "progress": round(progress, 4), "eta_s": eta,
+            "updated_at": sweep["updated_at"], "runs_url": f"/sweeps/{sweep['id']}/runs"}
+
+
+def _sweep_or_404(req) -> dict:
+    ident = _id(req, "sweep")
+    sweep = req.app.store.one("SELECT * FROM sweeps WHERE id = ?", (ident,))
+    if sweep is None:
+        raise not_found("sweep", ident)
+    return sweep
+
+
+def get_sweep(req):
+    return _resp(200, sweep_view(req.app, _sweep_or_404(req)))
+
+
+def list_sweeps(req):
+    status, limit = _status_arg(req), _int_arg(req, "limit", 100, 1, 1000)
+    cursor = _cursor_arg(req)
+    sql, args = "SELECT * FROM sweeps WHERE 1", []
+    if status:
+        sql, args = sql + " AND status = ?", [*args, status]
+    if cursor is not None:
+        sql, args = sql + " AND seq < ?", [*args, cursor]
+    rows = req.app.store.all(sql + " ORDER BY seq DESC LIMIT ?", [*args, limit + 1])
+    items = [_summary(r) for r in rows[:limit]]
+    nxt = str(rows[limit - 1]["seq"]) if len(rows) > limit else None
+    return _resp(200, {"items": items, "next_cursor": nxt})
+
+
+def cancel_sweep(req):
+    sweep = _sweep_or_404(req)
+    now = time.time()
+    with req.app.store.tx() as c:
+        c.execute("UPDATE sweeps SET cancelled = 1 WHERE id = ?", (sweep["id"],))
+        c.execute("UPDATE runs SET status = 'cancelled', finished_at = ?, error = ? WHERE "
+                  "sweep_id = ? AND status IN ('queued', 'running')",
+                  (now, dumps({"code": "cancelled", "message": "the sweep was cancelled"}),
+                   sweep["id"]))
+        refresh_sweep(c, sweep["id"], now)
+    req.app.dispatcher.wake()  # it kills the cancelled runs' process groups
+    return get_sweep(req)
+
+
+def retry_sweep(req):
+    sweep = _sweep_or_404(req)
+    now = time.time()
+    with req.app.store.tx() as c:
+        c.execute("UPDATE sweeps SET cancelled = 0 WHERE id = ?", (sweep["id"],))
+        c.execute("UPDATE runs SET status = 'queued', queued_at = ?, finished_at = NULL, "
+                  "error = NULL, max_attempts = failures + ? WHERE sweep_id = ? AND status IN "
+                  "('failed', 'cancelled')", (now, sweep["spec"]["max_attempts"], sweep["id"]))
+        refresh_sweep(c, sweep["id"], now)
+    req.app.dispatcher.wake()
+    return get_sweep(req)
+
+
+# -- runs -----------------------------------------------------------------------------------
+def _run_summary(run: dict) -> dict:
+    return {"id": run["id"], "sweep_id": run["sweep_id"], "key": run["key"],
+            "status": run["status"], "reused_from": run["reused_from"], "spec": run["spec"],
+            "attempts": run["attempts"], "progress": run["progress"], "metrics": run["metrics"],
+            "error": run["error"], "queued_at": run["queued_at"],
+            "started_at": run["started_at"], "finished_at": run["finished_at"]}
+
+
+def list_runs(req):
+    sweep = _sweep_or_404(req)
+    status, limit = _status_arg(req), _int_arg(req, "limit", 100, 1, 1000)
+    cursor = _cursor_arg(req)
+    sql, args = "SELECT * FROM runs WHERE sweep_id = ?", [sweep["id"]]
+    if status:
+        sql, args = sql + " AND status = ?", [*args, status]
+    if cursor is not None:
+        sql, args = sql + " AND seq > ?", [*args, cursor]
+    rows = req.app.store.all(sql + " ORDER BY seq LIMIT ?", [*args, limit + 1])
+    nxt = str(rows[limit - 1]["seq"]) if len(rows) > limit else None
+    return _resp(200, {"items": [_run_summary(r) for r in rows[:limit]], "next_cursor": nxt})
+
+
+def _run_or_404(req) -> dict:
+    ident = _id(req, "run")
+    run = req.app.store.one("SELECT * FROM runs WHERE id = ?", (ident,))
+    if run is None:
+        raise not_found("run", ident)
+    return run
+
+
+def get_run(req):
+    run = _run_or_404(req)
+    attempts = req.app.store.all(
+        "SELECT number, status, pid, proc_start, spawned_at, started_at, exited_at, exit_code, "
+        "error FROM attempts WHERE run_id = ? ORDER BY number", (run["id"],))
+    folder = req.app.data_dir / run["dir"]
+    try:
+        files = sorted(e.name for e in os.scandir(folder) if e.is_file(follow_symlinks=False))
+    except OSError:
+        files = []
+    return _resp(200, {**_run_summary(run), "attempt_list": attempts, "artifacts": [
+        f"/runs/{run['id']}/artifacts/{name}" for name in files],
+        "log_url": f"/runs/{run['id']}/log"})
+
+
+def get_log(req):
+    run = _run_or_404(req)
+    data = artifacts.read(req.app.data_dir / run["dir"], ["log.txt"], missing_ok=True)
+    return _resp(200, data or b"", content_type="text/plain; charset=utf-8")
+
+
+def get_artifact(req):
+    run = _run_or_404(req)
+    segments = req.params["_segments"]
+    data, ctype = artifacts.read_typed(req.app.data_dir / run["dir"], segments)
+    return _resp(200, data, content_type=ctype)
+
+
+def list_events(req):
+    run = _run_or_404(req)
+    after, limit = _int_arg(req, "after", 0, 0, 2**62), _int_arg(req, "limit", 100, 1, 1000)
+    rows = req.app.store.all("SELECT id, attempt, t, kind, data FROM events WHERE run_id = ? "
+                             "AND id > ? ORDER BY id LIMIT ?", (run["id"], after, limit))
+    return _resp(200, {"items": [{"id": r["id"], "attempt": r["attempt"], **r["data"]}
+                                 for r in rows]})
+
+
+def post_events(req):
+    from service.dispatch import ingest
+
+    run = _run_or_404(req)
+    body = req.json()
+    events = body.get("events") if isinstance(body, dict) else None
+    if not isinstance(events, list) or not 0 < len(events) <= MAX_EVENTS:
+        raise ApiError(422, "invalid_events", "send {\"events\": [event, ...]}",
+                       [{"path": "events", "message": f"a list of 1 to {MAX_EVENTS} events"}])
+    details = [{"path": f"events[{i}]", "message": "an object with a string `event`"}
+               for i, ev in enumerate(events)
+               if not isinstance(ev, dict) or not isinstance(ev.get("event"), str)]
+    if extra := set(body) - {"events", "attempt"}:
+        details += [{"path": k, "message": "unknown field"} for k in sorted(extra)]
+    if details:
+        raise ApiError(422, "invalid_events", "some events are invalid", details[:50])
+    with req.app.store.tx() as c:
+        row = c.execute("SELECT status FROM runs WHERE id = ?", (run["id"],)).fetchone()
+        if row["status"] != "running":
+            raise ApiError(409, "run_not_running", f"run {run['id']} is {row['status']}",
+                           [{"path": "id", "message": "events are taken for running runs"}])
+        attempt = c.execute("SELECT max(id) FROM attempts WHERE run_id = ?",
+                            (run["id"],)).fetchone()[0]
+        ingest(c, run["id"], attempt, events)
+    return _resp(202, {"accepted": len(events)})
+

@@ -1,0 +1,250 @@
+"""``c3dm serve``, ``c3dm sweep submit|status|cancel`` and ``c3dm bench api``.
+
+Imports stay inside the handlers, so ``c3dm --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from c3dm.errors import UsageError
+
+SERVE_HELP = """Start the coordinator: the JSON API, the SQLite store and the local workers.
+
+Every flag has an environment variable (flag wins). C3DM_API_TOKEN (environment only, so it
+stays out of `ps`): when set, state-changing routes need `Authorization: Bearer <token>`.
+Listening beyond loopback needs a token. Data folder layout: DATA/coordinator.db, DATA/runs/
+<run_id>/ (run folders), DATA/cache/ (the stage cache shared by runs)."""
+
+
+def _env_int(name: str, default: int) -> int:
+    value = os.environ.get(name)
+    if value is None:
+        return default
+    try:
+        return int(value)
+    except ValueError:
+        raise UsageError(f"${name} must be an integer, got {value!r}") from None
+
+
+def register(commands, bench) -> None:
+    cores = len(os.sched_getaffinity(0))
+    p = commands.add_parser("serve", help="start the experiment coordinator (HTTP API)",
+                            description=SERVE_HELP,
+                            formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--host", default=os.environ.get("C3DM_HOST", "127.0.0.1"),
+                   help="address to listen on ($C3DM_HOST; default 127.0.0.1, loopback)")
+    p.add_argument("--port", type=int, default=None,
+                   help="port ($C3DM_PORT; default 8321; 0 picks a free one)")
+    p.add_argument("--data-dir", default=os.environ.get("C3DM_DATA_DIR", "var"),
+                   help="the data folder: database, run folders, cache ($C3DM_DATA_DIR; "
+                        "default ./var)")
+    p.add_argument("--workers", type=int, default=None,
+                   help=f"worker processes run at once ($C3DM_WORKERS; default the cores: "
+                        f"{cores})")
+    p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
+                   help="default per-run time limit ($C3DM_TIME_LIMIT_S; default 86400); a "
+                        "sweep's time_limit_s overrides it")
+    p.add_argument("--log-level", default=os.environ.get("C3DM_LOG_LEVEL", "INFO"),
+                   choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+                   help="($C3DM_LOG_LEVEL; default INFO)")
+    p.set_defaults(handler=cmd_serve)
+
+    sweep = commands.add_parser("sweep", help="submit, watch and cancel sweeps on a coordinator")
+    sub = sweep.add_subparsers(dest="sweep_command", metavar="ACTION")
+    sweep.set_defaults(handler=lambda args: sweep.print_help() or 2)
+
+    def common(q) -> None:
+        q.add_argument("--server", default=None,
+                       help="coordinator URL ($C3DM_SERVER; default http://127.0.0.1:8321); "
+                            "the token comes from $C3DM_API_TOKEN")
+        q.add_argument("--json", action="store_true", help="print the JSON answer")
+
+    q = sub.add_parser("submit", help="post a SweepSpec file")
+    q.add_argument("file", help="a SweepSpec JSON file ('-' reads standard input)")
+    q.add_argument("--wait", action="store_true",
+                   help="follow the sweep to its end: a bar of runs done / total with ETA")
+    q.add_argument("--idempotency-key", default=None,
+                   help="a retried submit with the same key returns the first sweep")
+    common(q)
+    q.set_defaults(handler=cmd_submit)
+    q = sub.add_parser("status", help="a sweep's counts by status, progress and ETA")
+    q.add_argument("id")
+    common(q)
+    q.set_defaults(handler=cmd_status)
+    q = sub.add_parser("cancel", help="cancel a sweep's queued and running runs")
+    q.add_argument("id")
+    common(q)
+    q.set_defaults(handler=cmd_cancel)
+
+    b = bench.add_parser("api", help="coordinator throughput, latency and per-run overhead")
+    b.add_argument("--runs", type=int, default=10_000, help="runs in the db (default 10000)")
+    b.add_argument("--clients", type=int, default=8, help="concurrent clients (default 8)")
+    b.add_argument("--seconds", type=float, default=5.0, help="per measurement (default 5)")
+    b.add_argument("--overhead-runs", type=int, default=4,
+                   help="tiny real runs timed for the per-run overhead (default 4; 0 skips)")
+    b.add_argument("--json", action="store_true", help="print one JSON object")
+    b.set_defaults(handler=cmd_bench)
+
+
+def cmd_serve(args) -> int:
+    import logging
+    import signal
+    import threading
+
+    from service.app import LOOPBACK, App, Config
+
+    port = args.port if args.port is not None else _env_int("C3DM_PORT", 8321)
+    workers = args.workers if args.workers is not None else _env_int(
+        "C3DM_WORKERS", len(os.sched_getaffinity(0)))
+    limit = args.time_limit if args.time_limit is not None else float(
+        os.environ.get("C3DM_TIME_LIMIT_S", 86400))
+    if not 0 <= port <= 65535:
+        raise UsageError(f"--port must be in 0..65535, got {port}")
+    if not 0 <= workers <= 1024:
+        raise UsageError(f"--workers must be in 0..1024, got {workers}")
+    if limit <= 0:
+        raise UsageError(f"--time-limit must be positive, got {limit}")
+    token = os.environ.get("C3DM_API_TOKEN") or None
+    if args.host not in LOOPBACK and not token:
+        raise UsageError(f"refusing to listen on {args.host} without C3DM_API_TOKEN: set a "
+                         "token to serve beyond loopback")
+    logging.basicConfig(level=args.log_level, stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    app = App(Config(host=args.host, port=port, data_dir=Path(args.data_dir), workers=workers,
+                     token=token, time_limit_s=limit))
+    try:
+        host, bound = app.start()
+    except OSError as exc:
+        raise UsageError(f"cannot listen on {args.host}:{port}: {exc.strerror}") from None
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    print(f"c3dm coordinator on http://{host}:{bound} (data {app.data_dir}, {workers} workers"
+          f"{', token required for writes' if token else ''})", file=sys.stderr, flush=True)
+    try:
+        while not stop.wait(1):
+            pass
+    except KeyboardInterrupt:
+        pass
+    print("c3dm coordinator: stopping (running runs are re-queued)", file=sys.stderr)
+    app.close(kill_workers=True)
+    return 0
+
+
+def _client(args):
+    from service.client import Client
+
+    return Client(args.server)
+
+
+def _call(fn, *a):
+    from service.client import ClientError
+
+    try:
+        return fn(*a)
+    except ClientError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _line(s: dict) -> str:
+    c = s.get("counts", {})
+    counts = ", ".join(f"{k} {v}" for k, v in c.items() if v)
+    eta = s.get("eta_s")
+    eta_txt = f", ETA {_fmt_s(eta)}" if eta else ""
+    prog = f" {100 * s['progress']:.0f} %" if "progress" in s else ""
+    return f"{s['id']} {s['name']!r}: {s['status']}{prog} ({counts or 'no runs'}{eta_txt})"
+
+
+def _fmt_s(seconds: float) -> str:
+    seconds = int(seconds)
+    return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
+
+
+def cmd_submit(args) -> int:
+    try:
+        text = sys.stdin.read() if args.file == "-" else Path(args.file).read_text("utf-8")
+    except OSError as exc:
+        raise UsageError(f"cannot read {args.file}: {exc.strerror}") from None
+    try:
+        body = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise UsageError(f"{args.file} is not valid JSON: {exc}") from None
+    client = _client(args)
+    headers = {"Idempotency-Key": args.idempotency_key} if args.idempotency_key else {}
+    created = _call(client.post, "/sweeps", body, headers)
+    if args.json and not args.wait:
+        print(json.dumps(created))
+        return 0
+    print(f"sweep {created['id']}: {created['runs_total']} runs ({created['runs_new']} new, "
+          f"{created['runs_reused']} reused)", file=sys.stderr)
+    if not args.wait:
+        print(created["id"])
+        return 0
+    final = _follow(client, created["id"])
+    print(json.dumps(final) if args.json else _line(final))
+    return 0 if final["status"] == "succeeded" else 1
+
+
+def _follow(client, sweep_id: str) -> dict:
+    from tqdm import tqdm
+
+    s = _call(client.get, f"/sweeps/{sweep_id}")
+    bar = tqdm(total=s["runs_total"], desc=sweep_id, unit="run", file=sys.stderr,
+               bar_format="{desc}: {percentage:3.0f}%|{bar}| {n}/{total} runs [{elapsed}"
+                          "{postfix}]")
+    try:
+        while True:
+            done = sum(s["counts"][k] for k in ("succeeded", "failed", "cancelled"))
+            bar.n = done
+            eta = s.get("eta_s")
+            bar.set_postfix_str(f"ETA {_fmt_s(eta)}" if eta else "ETA ?", refresh=False)
+            bar.refresh()
+            if s["status"] in ("succeeded", "failed", "cancelled"):
+                return s
+            time.sleep(1.0)
+            s = _call(client.get, f"/sweeps/{sweep_id}")
+    finally:
+        bar.close()
+
+
+def cmd_status(args) -> int:
+    s = _call(_client(args).get, f"/sweeps/{args.id}")
+    print(json.dumps(s) if args.json else _line(s))
+    return 0
+
+
+def cmd_cancel(args) -> int:
+    s = _call(_client(args).post, f"/sweeps/{args.id}/cancel")
+    print(json.dumps(s) if args.json else _line(s))
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from service.bench import run_bench
+
+    if args.runs < 1 or args.clients < 1 or args.seconds <= 0 or args.overhead_runs < 0:
+        raise UsageError("--runs, --clients and --seconds must be positive")
+    result = run_bench(args.runs, args.clients, args.seconds, args.overhead_runs,
+                       progress=not args.json)
+    print(json.dumps(result, indent=2) if args.json else _bench_text(result))
+    return 0
+
+
+def _bench_text(r: dict) -> str:
+    lines = []
+    for name in ("get_sweep", "post_events"):
+        m = r[name]
+        lines.append(f"{name}: {m['requests_per_s']:.0f} req/s, p50 {m['p50_ms']:.2f} ms, "
+                     f"p99 {m['p99_ms']:.2f} ms ({m['requests']} requests, "
+                     f"{r['clients']} clients, {r['runs_in_db']} runs in the db)")
+    o = r.get("overhead")
+    if o:
+        lines.append(f"per run: queued -> worker start p50 {o['queued_to_start_ms']['p50']:.1f}"
+                     f" ms, worker exit -> result p50 {o['exit_to_result_ms']['p50']:.1f} ms "
+                     f"({o['runs']} runs)")
+    return "\n".join(lines)

@@ -1,0 +1,136 @@
+"""The OpenAPI 3.1 document, generated from the route table (:data:`service.routes.ROUTES`)
+and the pydantic models, so it cannot drift from what the server answers."""
+
+from __future__ import annotations
+
+import functools
+
+from c3dm.spec import RunSpec
+from service.sweeps import SweepSpec
+
+REF = "#/components/schemas/{model}"
+STATUS = {"type": "string", "enum": ["queued", "running", "succeeded", "failed", "cancelled"]}
+NUM_OR_NULL = {"type": ["number", "null"]}
+
+
+def _obj(props: dict, required: tuple = ()) -> dict:
+    return {"type": "object", "properties": props, "required": list(required or props)}
+
+
+def _ref(name: str) -> dict:
+    return {"$ref": REF.format(model=name)}
+
+
+def _schemas() -> dict:
+    out: dict = {}
+    for model in (SweepSpec, RunSpec):
+        schema = model.model_json_schema(ref_template=REF)
+        out.update(schema.pop("$defs", {}))
+        out[model.__name__] = schema
+    counts = _obj({s: {"type": "integer"} for s in STATUS["enum"]})
+    summary = {"id": {"type": "string"}, "name": {"type": "string"}, "status": STATUS,
+               "runs_total": {"type": "integer"}, "runs_new": {"type": "integer"},
+               "runs_reused": {"type": "integer"}, "created_at": {"type": "number"},
+               "finished_at": NUM_OR_NULL}
+    run = {"id": {"type": "string"}, "sweep_id": {"type": "string"},
+           "key": {"type": "string"}, "status": STATUS, "reused_from": {"type": ["string", "null"]},
+           "spec": _ref("RunSpec"), "attempts": {"type": "integer"},
+           "progress": {"type": ["object", "null"]}, "metrics": {"type": ["object", "null"]},
+           "error": {"type": ["object", "null"]}, "queued_at": NUM_OR_NULL,
+           "started_at": NUM_OR_NULL, "finished_at": NUM_OR_NULL}
+    out.update({
+        "Error": _obj({"error": _obj({
+            "code": {"type": "string"}, "message": {"type": "string"},
+            "details": {"type": "array", "items": _obj({"path": {"type": "string"},
+                                                        "message": {"type": "string"}})}})}),
+        "SweepCreated": _obj(summary),
+        "Sweep": _obj({**summary, "spec": _ref("SweepSpec"), "report": {"type": "object"},
+                       "counts": counts, "progress": {"type": "number", "minimum": 0,
+                                                      "maximum": 1},
+                       "eta_s": NUM_OR_NULL, "updated_at": {"type": "number"},
+                       "runs_url": {"type": "string"}}),
+        "SweepList": _obj({"items": {"type": "array", "items": _ref("SweepCreated")},
+                           "next_cursor": {"type": ["string", "null"]}}),
+        "RunSummary": _obj(run),
+        "Run": _obj({**run, "attempt_list": {"type": "array", "items": {"type": "object"}},
+                     "artifacts": {"type": "array", "items": {"type": "string"}},
+                     "log_url": {"type": "string"}}),
+        "RunList": _obj({"items": {"type": "array", "items": _ref("RunSummary")},
+                         "next_cursor": {"type": ["string", "null"]}}),
+        "Event": {"type": "object", "properties": {"event": {"type": "string"},
+                                                   "t": {"type": "number"}},
+                  "required": ["event"], "additionalProperties": True},
+        "EventList": _obj({"items": {"type": "array", "items": _ref("Event")}}),
+        "EventBatch": {**_obj({"events": {"type": "array", "items": _ref("Event"),
+                                          "minItems": 1, "maxItems": 1000}}),
+                       "additionalProperties": False},
+        "Accepted": _obj({"accepted": {"type": "integer"}}),
+        "Health": _obj({"status": {"type": "string"}, "schema_version": {"type": "integer"},
+                        "workers": {"type": "integer"}, "busy": {"type": "integer"}}),
+    })
+    return out
+
+
+def _content(route, status: int, schema_name: str) -> dict:
+    if schema_name == "text":
+        return {"text/plain": {"schema": {"type": "string"}}}
+    if schema_name == "binary":
+        return {"application/octet-stream": {"schema": {"type": "string",
+                                                        "contentMediaType":
+                                                            "application/octet-stream"}}}
+    if schema_name == "object":
+        return {"application/json": {"schema": {"type": "object"}}}
+    return {"application/json": {"schema": _ref(schema_name)}}
+
+
+@functools.cache
+def document() -> dict:
+    from service.routes import ROUTES
+
+    paths: dict = {}
+    for route in ROUTES:
+        pattern = route.pattern.replace("{path+}", "{path}")
+        op: dict = {"operationId": route.handler.__name__, "summary": route.summary,
+                    "responses": {}}
+        params = [{"name": p[1:-1].rstrip("+"), "in": "path", "required": True,
+                   "schema": {"type": "string"}}
+                  for p in route.pattern.split("/") if p.startswith("{")]
+        params += [{"name": q.name, "in": "query", "required": False, "schema": q.schema,
+                    "description": q.description} for q in route.query]
+        if params:
+            op["parameters"] = params
+        if route.body:
+            op["requestBody"] = {"required": True, "content": {
+                "application/json": {"schema": _ref(route.body)}}}
+        if route.auth:
+            op["security"] = [{"bearer": []}]
+            op["parameters"] = [*op.get("parameters", []), {
+                "name": "Idempotency-Key", "in": "header", "required": False,
+                "schema": {"type": "string", "maxLength": 200},
+                "description": "a retried POST with the same key returns the first result"}] \
+                if route.pattern == "/sweeps" else op.get("parameters", [])
+            if not op["parameters"]:
+                del op["parameters"]
+        for status, schema_name in sorted(route.responses.items()):
+            op["responses"][str(status)] = {"description": _DESCRIPTIONS.get(status, "ok"),
+                                            "content": _content(route, status, schema_name)}
+        paths.setdefault(pattern, {})[route.method.lower()] = op
+    return {
+        "openapi": "3.1.0",
+        "info": {"title": "C3DM Lab coordinator", "version": "0.1.0",
+                 "description": "Sweeps of C3DM runs: submit, watch, cancel, retry. Every 4xx "
+                                "answers the Error shape."},
+        "jsonSchemaDialect": "https://json-schema.org/draft/2020-12/schema",
+        "paths": paths,
+        "components": {"schemas": _schemas(), "securitySchemes": {
+            "bearer": {"type": "http", "scheme": "bearer",
+                       "description": "needed on state-changing routes when the server has "
+                                      "C3DM_API_TOKEN set"}}},
+    }
+
+
+_DESCRIPTIONS = {200: "ok", 201: "created (or replayed for a known Idempotency-Key)",
+                 202: "accepted", 400: "malformed request", 401: "missing or wrong token",
+                 404: "unknown id or route", 405: "method not allowed", 409: "conflict",
+                 411: "Content-Length required", 413: "body over 1 MiB",
+                 415: "body is not application/json", 422: "invalid SweepSpec or events"}

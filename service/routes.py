@@ -1,0 +1,120 @@
+"""The route table: every route the coordinator answers, as data.
+
+The HTTP layer (:mod:`service.app`) matches requests against :data:`ROUTES`, the OpenAPI
+document (:mod:`service.openapi`) is generated from it, and the tests walk it. A route may
+later get an ``html`` handler beside its JSON one (report pages): the server then picks by the
+``Accept`` header, so ``GET /runs/{id}`` serves a page to a browser and JSON to everyone else.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from service import api
+
+
+@dataclass(frozen=True)
+class Param:
+    name: str
+    schema: dict
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class Route:
+    method: str
+    pattern: str                     # "/sweeps/{id}"; "{path+}" takes the rest of the path
+    handler: Callable
+    summary: str
+    auth: bool = False               # state-changing: needs the bearer token when one is set
+    body: str | None = None          # the request body's schema name in the OpenAPI document
+    query: tuple[Param, ...] = ()
+    responses: dict[int, str] = field(default_factory=dict)  # status -> schema name
+    produces: str = "application/json"
+    html: Callable | None = None     # a page for browsers (content negotiation), later
+
+    @property
+    def name(self) -> str:
+        return f"{self.method} {self.pattern}"
+
+    def match(self, segments: list[str]) -> dict[str, str] | None:
+        parts = self.pattern.strip("/").split("/") if self.pattern != "/" else []
+        params: dict[str, str] = {}
+        for i, part in enumerate(parts):
+            if part.endswith("+}"):
+                if i >= len(segments):
+                    return None
+                params[part[1:-2]] = "/".join(segments[i:])
+                params["_segments"] = segments[i:]  # type: ignore[assignment]
+                return params
+            if i >= len(segments):
+                return None
+            if part.startswith("{"):
+                params[part[1:-1]] = segments[i]
+            elif part != segments[i]:
+                return None
+        return params if len(parts) == len(segments) else None
+
+
+STATUS_Q = Param("status", {"type": "string", "enum": ["queued", "running", "succeeded",
+                                                        "failed", "cancelled"]},
+                 "only items with this status")
+LIMIT_Q = Param("limit", {"type": "integer", "minimum": 1, "maximum": 1000, "default": 100},
+                "page size")
+CURSOR_Q = Param("cursor", {"type": "string"}, "`next_cursor` of the previous page")
+ERR = {400: "Error", 404: "Error", 405: "Error", 422: "Error"}
+WRITE_ERR = {**ERR, 401: "Error", 409: "Error", 411: "Error", 413: "Error", 415: "Error"}
+
+ROUTES: tuple[Route, ...] = (
+    Route("GET", "/healthz", api.healthz, "liveness, workers and schema version",
+          responses={200: "Health"}),
+    Route("GET", "/metrics", api.metrics, "Prometheus metrics (text exposition format)",
+          produces="text/plain", responses={200: "text"}),
+    Route("GET", "/openapi.json", api.openapi, "this document", responses={200: "object"}),
+    Route("POST", "/sweeps", api.create_sweep, "submit a sweep (expanded, deduplicated, queued)",
+          auth=True, body="SweepSpec",
+          responses={201: "SweepCreated", **WRITE_ERR}),
+    Route("GET", "/sweeps", api.list_sweeps, "sweeps, newest first, paginated",
+          query=(STATUS_Q, LIMIT_Q, CURSOR_Q), responses={200: "SweepList", **ERR}),
+    Route("GET", "/sweeps/{id}", api.get_sweep, "a sweep: counts by status, progress, ETA",
+          responses={200: "Sweep", **ERR}),
+    Route("POST", "/sweeps/{id}/cancel", api.cancel_sweep,
+          "cancel queued and running runs (their process groups are killed)", auth=True,
+          responses={200: "Sweep", **WRITE_ERR}),
+    Route("POST", "/sweeps/{id}/retry", api.retry_sweep,
+          "re-queue the sweep's failed and cancelled runs", auth=True,
+          responses={200: "Sweep", **WRITE_ERR}),
+    Route("GET", "/sweeps/{id}/runs", api.list_runs, "a sweep's runs, paginated",
+          query=(STATUS_Q, LIMIT_Q, CURSOR_Q), responses={200: "RunList", **ERR}),
+    Route("GET", "/runs/{id}", api.get_run, "a run: spec, status, attempts, progress, metrics",
+          responses={200: "Run", **ERR}),
+    Route("GET", "/runs/{id}/log", api.get_log, "the run's log.txt", produces="text/plain",
+          responses={200: "text", **ERR}),
+    Route("GET", "/runs/{id}/events", api.list_events, "the run's progress events",
+          query=(Param("after", {"type": "integer", "minimum": 0, "default": 0},
+                       "events with an id above this"), LIMIT_Q),
+          responses={200: "EventList", **ERR}),
+    Route("POST", "/runs/{id}/events", api.post_events,
+          "report progress events of a running run (remote executors)", auth=True,
+          body="EventBatch", responses={202: "Accepted", **WRITE_ERR}),
+    Route("GET", "/runs/{id}/artifacts/{path+}", api.get_artifact,
+          "a file of the run folder", produces="application/octet-stream",
+          responses={200: "binary", **ERR}),
+)
+
+ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+def find(method: str, segments: list[str]) -> tuple[Route | None, dict, list[str]]:
+    """The route for a request, its path parameters, and the methods the path allows."""
+    allowed: list[str] = []
+    for route in ROUTES:
+        params = route.match(segments)
+        if params is None:
+            continue
+        if route.method == method:
+            return route, params, []
+        allowed.append(route.method)
+    return None, {}, allowed

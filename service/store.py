@@ -1,0 +1,216 @@
+"""SQLite, the source of truth: sweeps, runs, attempts, events, schedules.
+
+WAL mode; numbered migrations recorded in ``schema_migrations``; every state change in one
+transaction (:meth:`Store.tx`, ``BEGIN IMMEDIATE`` on the one writer connection, serialised
+by a lock). Readers get a connection per thread and see the last committed state.
+
+Run transitions are compare-and-set (``... WHERE status = 'running'``), so a result is
+recorded once even when a cancel, a time limit and a worker's exit race.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import sqlite3
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
+DONE = ("succeeded", "failed", "cancelled")
+
+MIGRATIONS: list[tuple[str, str]] = [
+    ("initial schema", """
+CREATE TABLE sweeps (
+    seq INTEGER PRIMARY KEY AUTOINCREMENT,
+    id TEXT NOT NULL UNIQUE,
+    name TEXT NOT NULL,
+    status TEXT NOT NULL,
+    spec TEXT NOT NULL,              -- the SweepSpec as posted (validated)
+    report TEXT,                     -- report hints, kept for the report pages
+    idempotency_key TEXT UNIQUE,
+    request_hash TEXT,
+    cancelled INTEGER NOT NULL DEFAULT 0,
+    runs_total INTEGER NOT NULL,
+    runs_new INTEGER NOT NULL,
+    runs_reused INTEGER NOT NULL,
+    created_at REAL NOT NULL,
+    updated_at REAL NOT NULL,
+    finished_at REAL
+);
+CREATE INDEX sweeps_status ON sweeps(status, seq);
+CREATE TABLE runs (
+    seq INTEGER PRIMARY KEY AUTOINCREMENT,
+    id TEXT NOT NULL UNIQUE,
+    sweep_id TEXT NOT NULL REFERENCES sweeps(id),
+    key TEXT NOT NULL,               -- c3dm.spec.run_key of the resolved spec
+    spec TEXT NOT NULL,              -- the resolved RunSpec
+    status TEXT NOT NULL,
+    force INTEGER NOT NULL DEFAULT 0,
+    reused_from TEXT,                -- the succeeded run whose result this run links to
+    dir TEXT NOT NULL,               -- the run folder, relative to the data folder
+    attempts INTEGER NOT NULL DEFAULT 0,
+    failures INTEGER NOT NULL DEFAULT 0,
+    max_attempts INTEGER NOT NULL,
+    time_limit_s REAL NOT NULL,
+    progress TEXT,
+    metrics TEXT,
+    error TEXT,
+    created_at REAL NOT NULL,
+    queued_at REAL,
+    started_at REAL,
+    finished_at REAL
+);
+CREATE INDEX runs_sweep ON runs(sweep_id, status);
+CREATE INDEX runs_key ON runs(key, status);
+CREATE INDEX runs_queue ON runs(status, queued_at, seq);
+CREATE TABLE attempts (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    run_id TEXT NOT NULL REFERENCES runs(id),
+    number INTEGER NOT NULL,
+    token TEXT NOT NULL,             -- C3DM_ATTEMPT in the worker's environment
+    status TEXT NOT NULL,            -- starting running succeeded failed crashed timeout
+                                     -- cancelled interrupted lost
+    pid INTEGER,
+    proc_start INTEGER,              -- /proc/PID/stat starttime: PID reuse cannot fool us
+    slot INTEGER,
+    spawned_at REAL NOT NULL,
+    started_at REAL,
+    exited_at REAL,
+    exit_code INTEGER,
+    events_offset INTEGER NOT NULL DEFAULT 0,
+    error TEXT,
+    UNIQUE (run_id, number)
+);
+CREATE INDEX attempts_status ON attempts(status);
+CREATE TABLE events (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    run_id TEXT NOT NULL,
+    attempt INTEGER,
+    t REAL NOT NULL,
+    kind TEXT NOT NULL,
+    data TEXT NOT NULL
+);
+CREATE INDEX events_run ON events(run_id, id);
+CREATE TABLE schedules (             -- filled by the schedules issue; no logic yet
+    id TEXT PRIMARY KEY,
+    name TEXT NOT NULL,
+    spec TEXT NOT NULL,
+    cron TEXT NOT NULL,
+    enabled INTEGER NOT NULL DEFAULT 1,
+    next_at REAL,
+    last_sweep_id TEXT REFERENCES sweeps(id),
+    created_at REAL NOT NULL,
+    updated_at REAL NOT NULL
+);
+"""),
+]
+
+JSON_COLUMNS = ("spec", "report", "progress", "metrics", "error", "data")
+
+
+def row_dict(row: sqlite3.Row | None) -> dict | None:
+    if row is None:
+        return None
+    out = dict(row)
+    for col in JSON_COLUMNS:
+        if col in out and isinstance(out[col], str):
+            out[col] = json.loads(out[col])
+    return out
+
+
+def dumps(obj) -> str | None:
+    return None if obj is None else json.dumps(obj, sort_keys=True, separators=(",", ":"))
+
+
+class Store:
+    def __init__(self, path: str | Path):
+        self.path = str(path)
+        self._lock = threading.RLock()
+        self._local = threading.local()
+        self._writer = self._connect()
+        self._writer.execute("PRAGMA journal_mode=WAL")
+        self.migrate()
+
+    def _connect(self) -> sqlite3.Connection:
+        conn = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False,
+                               timeout=30)
+        conn.row_factory = sqlite3.Row
+        conn.execute("PRAGMA foreign_keys=ON")
+        conn.execute("PRAGMA synchronous=NORMAL")
+        conn.execute("PRAGMA busy_timeout=30000")
+        return conn
+
+    def migrate(self) -> list[int]:
+        """Apply the migrations not yet recorded; returns the versions applied."""
+        with self.tx() as c:
+            c.execute("CREATE TABLE IF NOT EXISTS schema_migrations (version INTEGER PRIMARY "
+                      "KEY, name TEXT NOT NULL, applied_at REAL NOT NULL)")
+            done = {r[0] for r in c.execute("SELECT version FROM schema_migrations")}
+            applied = []
+            for version, (name, sql) in enumerate(MIGRATIONS, start=1):
+                if version in done:
+                    continue
+                code = "\n".join(line.split("--")[0] for line in sql.splitlines())
+                for statement in code.split(";"):
+                    if statement.strip():
+                        c.execute(statement)
+                c.execute("INSERT INTO schema_migrations VALUES (?, ?, ?)",
+                          (version, name, time.time()))
+                applied.append(version)
+        return applied
+
+    @contextlib.contextmanager
+    def tx(self) -> Iterator[sqlite3.Connection]:
+        """One write transaction (``BEGIN IMMEDIATE``); rolled back on any exception."""
+        with self._lock:
+            c = self._writer
+            c.execute("BEGIN IMMEDIATE")
+            try:
+                yield c
+            except BaseException:
+                c.execute("ROLLBACK")
+                raise
+            c.execute("COMMIT")
+
+    def read(self) -> sqlite3.Connection:
+        """This thread's read connection."""
+        conn = getattr(self._local, "conn", None)
+        if conn is None:
+            conn = self._local.conn = self._connect()
+        return conn
+
+    def one(self, sql: str, args=()) -> dict | None:
+        return row_dict(self.read().execute(sql, args).fetchone())
+
+    def all(self, sql: str, args=()) -> list[dict]:
+        return [row_dict(r) for r in self.read().execute(sql, args).fetchall()]
+
+    def close(self) -> None:
+        with self._lock:
+            self._writer.close()
+
+
+def refresh_sweep(c: sqlite3.Connection, sweep_id: str, now: float | None = None) -> str:
+    """Recompute a sweep's status from its runs' (inside the caller's transaction)."""
+    now = now or time.time()
+    counts = dict(c.execute("SELECT status, count(*) FROM runs WHERE sweep_id = ? GROUP BY "
+                            "status", (sweep_id,)).fetchall())
+    cancelled_flag, old = c.execute("SELECT cancelled, status FROM sweeps WHERE id = ?",
+                                    (sweep_id,)).fetchone()
+    active = counts.get("queued", 0) + counts.get("running", 0)
+    finished = sum(counts.get(s, 0) for s in DONE)
+    if active:
+        status = "running" if counts.get("running", 0) or finished else "queued"
+    elif cancelled_flag or counts.get("cancelled", 0) and not counts.get("failed", 0):
+        status = "cancelled"
+    elif counts.get("failed", 0):
+        status = "failed"
+    else:
+        status = "succeeded"
+    if status != old:
+        c.execute("UPDATE sweeps SET status = ?, updated_at = ?, finished_at = ? WHERE id = ?",
+                  (status, now, None if active else now, sweep_id))
+    return status

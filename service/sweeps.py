@@ -1,0 +1,167 @@
+"""SweepSpec: validation and expansion into resolved, deduplicated RunSpecs.
+
+A sweep is ``base`` (a partial RunSpec) x the Cartesian product of ``grid`` (axis -> values)
+x ``seeds``, plus ``include`` (partial RunSpecs laid over ``base``, also x ``seeds`` unless
+they set ``seed``). Each combination drops the fields that do not apply to its task and
+method (:func:`c3dm.spec.drop_inapplicable`) before it is resolved, so a ``drift`` axis
+collapses for Conv-MLP; combinations with the same run key are one run.
+
+Errors name the exact place: ``grid.demos[1]``, ``base.method``, ``include[0].epochs``,
+``seeds[2]``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from c3dm.spec import FIELDS, RunSpec, SpecError, drop_inapplicable, resolve, run_key
+from service.errors import ApiError, pydantic_path
+
+MAX_RUNS = 20_000  # a sweep that expands past this is refused (overshooting grids)
+MAX_AXIS_VALUES = 1000
+
+
+class ReportHints(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    rows: list[str] = Field(default_factory=list, max_length=8)
+    columns: list[str] = Field(default_factory=list, max_length=8)
+    series: list[str] = Field(default_factory=list, max_length=8)
+    metric: str | None = Field(None, max_length=100)
+
+
+class SweepSpec(BaseModel):
+    """The body of ``POST /sweeps``."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    name: str = Field(min_length=1, max_length=200)
+    base: dict[str, Any] = Field(default_factory=dict)
+    grid: dict[str, list[Any]] = Field(default_factory=dict)
+    include: list[dict[str, Any]] = Field(default_factory=list, max_length=MAX_RUNS)
+    seeds: list[int] | None = Field(None, min_length=1, max_length=MAX_RUNS)
+    report: ReportHints = Field(default_factory=ReportHints)
+    force: bool = False
+    max_attempts: int = Field(2, ge=1, le=10)
+    time_limit_s: float | None = Field(None, gt=0, le=7 * 86400)
+
+
+def _field_errors(data: dict, prefix: str) -> list[dict[str, str]]:
+    """Per-field type/value errors of a partial spec (applicability is checked later)."""
+    try:
+        RunSpec.model_validate(data)
+    except ValidationError as exc:
+        return [_detail(prefix, err) for err in exc.errors(include_url=False)]
+    return []
+
+
+def _detail(prefix: str, err: dict) -> dict[str, str]:
+    msg = err["msg"]
+    if err["type"] == "extra_forbidden":
+        msg = f"unknown RunSpec field; valid fields: {', '.join(FIELDS)}"
+    elif "input" in err and err["type"] != "missing":
+        msg = f"{msg}, got {json.dumps(err['input'], default=str)[:200]}"
+    return {"path": pydantic_path(err["loc"], prefix), "message": msg}
+
+
+def validate(body: Any) -> SweepSpec:
+    """Check a posted body; raises :class:`ApiError` 422 listing every problem found."""
+    if not isinstance(body, dict):
+        raise ApiError(422, "invalid_sweep", "a SweepSpec must be a JSON object",
+                       [{"path": "(body)", "message": f"got {type(body).__name__}"}])
+    try:
+        spec = SweepSpec.model_validate(body)
+    except ValidationError as exc:
+        details = []
+        for err in exc.errors(include_url=False):
+            d = _detail("", err)
+            if err["type"] == "extra_forbidden" and len(err["loc"]) == 1:
+                d["message"] = f"unknown field; valid fields: {', '.join(SweepSpec.model_fields)}"
+            details.append(d)
+        raise ApiError(422, "invalid_sweep", "the SweepSpec is invalid", details) from None
+    details = _field_errors(spec.base, "base")
+    for axis, values in spec.grid.items():
+        if axis not in FIELDS:
+            details.append({"path": f"grid.{axis}", "message": "unknown RunSpec field; valid "
+                                                               f"fields: {', '.join(FIELDS)}"})
+            continue
+        if not values:
+            details.append({"path": f"grid.{axis}", "message": "an axis needs one value or more"})
+        if len(values) > MAX_AXIS_VALUES:
+            details.append({"path": f"grid.{axis}",
+                            "message": f"at most {MAX_AXIS_VALUES} values an axis"})
+        if axis == "seed" and spec.seeds is not None:
+            details.append({"path": "grid.seed", "message": "give seeds in `seeds` or as a "
+                                                            "grid axis, not both"})
+        for i, value in enumerate(values):
+            for d in _field_errors({axis: value}, ""):
+                details.append({"path": f"grid.{axis}[{i}]", "message": d["message"]})
+    for i, inc in enumerate(spec.include):
+        details += _field_errors(inc, f"include[{i}]")
+    for i, seed in enumerate(spec.seeds or []):
+        if not 0 <= seed <= 2**31 - 1:
+            details.append({"path": f"seeds[{i}]", "message": f"a seed is in [0, 2**31 - 1], "
+                                                              f"got {seed}"})
+    for part in ("rows", "columns", "series"):
+        for i, axis in enumerate(getattr(spec.report, part)):
+            if axis not in FIELDS:
+                details.append({"path": f"report.{part}[{i}]",
+                                "message": f"not a RunSpec field: {axis!r}"})
+    if details:
+        raise ApiError(422, "invalid_sweep", "the SweepSpec is invalid", details)
+    return spec
+
+
+def _combinations(spec: SweepSpec):
+    """Yield ``(data, origin)``: each partial spec and, per field, where its value came from."""
+    axes = list(spec.grid)
+    seeds = spec.seeds if spec.seeds is not None else [None]
+    n = 1
+    for values in spec.grid.values():
+        n *= len(values)
+    total = n * len(seeds) + len(spec.include) * len(seeds)
+    if total > MAX_RUNS:
+        raise ApiError(422, "sweep_too_large", f"the sweep expands to {total} combinations; "
+                       f"the limit is {MAX_RUNS}",
+                       [{"path": "grid", "message": f"{total} combinations > {MAX_RUNS}"}])
+    for idx in itertools.product(*(range(len(spec.grid[a])) for a in axes)):
+        combo = {a: spec.grid[a][i] for a, i in zip(axes, idx, strict=True)}
+        for s_i, seed in enumerate(seeds):
+            data = {**spec.base, **combo}
+            origin = {a: f"grid.{a}[{i}]" for a, i in zip(axes, idx, strict=True)}
+            if seed is not None:
+                data["seed"], origin["seed"] = seed, f"seeds[{s_i}]"
+            yield data, origin
+    for i, inc in enumerate(spec.include):
+        for s_i, seed in enumerate(seeds):
+            data = {**spec.base, **inc}
+            origin = {k: f"include[{i}].{k}" for k in inc}
+            if seed is not None and "seed" not in inc:
+                data["seed"], origin["seed"] = seed, f"seeds[{s_i}]"
+            yield data, origin
+
+
+def expand(spec: SweepSpec) -> list[tuple[str, dict]]:
+    """``[(run_key, resolved)]`` in grid order, duplicates removed."""
+    out: dict[str, dict] = {}
+    details: list[dict[str, str]] = []
+    for data, origin in _combinations(spec):
+        try:
+            resolved = resolve(drop_inapplicable(data))
+        except SpecError as exc:
+            for d in exc.details:
+                field = d["path"].split(".")[0]
+                path = origin.get(field) or (f"base.{field}" if field in spec.base else field)
+                item = {"path": path, "message": d["message"]}
+                if item not in details:
+                    details.append(item)
+            continue
+        out.setdefault(run_key(resolved), resolved)
+    if details:
+        raise ApiError(422, "invalid_sweep", "some combinations of the sweep are invalid",
+                       details[:50])
+    return list(out.items())
