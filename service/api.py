@@ -275,7 +275,7 @@ def get_run(req):
     run = _run_or_404(req)
     attempts = req.app.store.all(
         "SELECT number, status, pid, proc_start, spawned_at, started_at, exited_at, exit_code, "
-        "error FROM attempts WHERE run_id = ? ORDER BY number", (run["id"],))
+        "reason FROM attempts WHERE run_id = ? ORDER BY number", (run["id"],))
     folder = req.app.data_dir / run["dir"]
     try:
         files = sorted(e.name for e in os.scandir(folder) if e.is_file(follow_symlinks=False))

@@ -179,6 +179,8 @@ class Handler(BaseHTTPRequestHandler):
 
     def send_error(self, code, message=None, explain=None):
         """What http.server refuses by itself (bad request line, unknown method, ...)."""
+        if self.request_version == "HTTP/0.9":
+            self.request_version = "HTTP/1.0"  # answer with a status line and headers
         if code == 501:
             code, err = 405, ApiError(405, "method_not_allowed", f"method {self.command!r} is "
                                       "not supported", [{"path": "(method)", "message": "unknown"}])
@@ -248,6 +250,9 @@ class Handler(BaseHTTPRequestHandler):
         limit = self.server.app.config.max_body
         if n > limit:
             self.close_connection = True
+            if n <= 8 * limit:  # read it away, so the client gets to read our answer
+                self.rfile.read(n)
+                self._consumed = True
             raise ApiError(413, "body_too_large", f"the body is {n} bytes; the limit is {limit}",
                            [{"path": "(body)", "message": f"at most {limit} bytes"}],
                            headers={"Connection": "close"})

@@ -47,19 +47,29 @@ def _open(folder: Path, segments: list[str]) -> int:
         fd = os.open(folder, flags | os.O_DIRECTORY)
     except OSError:
         raise _refuse("no such file in the run folder", 404) from None
+    seg = segments[0]
     try:
         for seg in segments[:-1]:
             nxt = os.open(seg, flags | os.O_DIRECTORY, dir_fd=fd)
             os.close(fd)
             fd = nxt
-        leaf = os.open(segments[-1], flags, dir_fd=fd)
+        seg = segments[-1]
+        leaf = os.open(seg, flags, dir_fd=fd)
     except OSError as exc:
+        link = exc.errno == errno.ELOOP or _is_link(seg, fd)
         os.close(fd)
-        if exc.errno == errno.ELOOP:  # a symlink (O_NOFOLLOW)
+        if link:
             raise _refuse("symbolic links are not served") from None
         raise _refuse("no such file in the run folder", 404) from None
     os.close(fd)
     return leaf
+
+
+def _is_link(name: str, dir_fd: int) -> bool:
+    try:
+        return stat.S_ISLNK(os.lstat(name, dir_fd=dir_fd).st_mode)
+    except OSError:
+        return False
 
 
 def read(folder: Path, segments: list[str], missing_ok: bool = False) -> bytes | None:
@@ -69,10 +79,11 @@ def read(folder: Path, segments: list[str], missing_ok: bool = False) -> bytes |
         if missing_ok and exc.status == 404:
             return None
         raise
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode):
+        os.close(fd)
+        raise _refuse("not a regular file")
     with contextlib.closing(os.fdopen(fd, "rb")) as f:
-        st = os.fstat(f.fileno())
-        if not stat.S_ISREG(st.st_mode):
-            raise _refuse("not a regular file")
         if st.st_size > MAX_ARTIFACT:
             raise ApiError(413, "too_large", "the file is too large to serve",
                            [{"path": "path", "message": f"{st.st_size} bytes"}])

@@ -170,7 +170,7 @@ class Dispatcher:
             a_status, outcome = ("lost" if rc is None else "crashed"), "crashed"
         reason = _exit_reason(rc, h)
         with self.store.tx() as c:
-            c.execute("UPDATE attempts SET status = ?, exit_code = ?, exited_at = ?, error = ? "
+            c.execute("UPDATE attempts SET status = ?, exit_code = ?, exited_at = ?, reason = ? "
                       "WHERE id = ?", (a_status, rc, h.exited_at or now,
                                        None if a_status == "succeeded" else reason,
                                        h.attempt_id))
@@ -282,7 +282,7 @@ class Dispatcher:
         except OSError as exc:
             with self.store.tx() as c:
                 msg = f"could not start the worker: {exc}"
-                c.execute("UPDATE attempts SET status = 'failed', error = ? WHERE id = ?",
+                c.execute("UPDATE attempts SET status = 'failed', reason = ? WHERE id = ?",
                           (msg, attempt_id))
                 c.execute("UPDATE runs SET status = 'failed', finished_at = ?, error = ? WHERE "
                           "id = ?", (now, dumps({"code": "start_failed", "message": msg}),

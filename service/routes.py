@@ -52,6 +52,8 @@ class Route:
             if i >= len(segments):
                 return None
             if part.startswith("{"):
+                if not segments[i]:
+                    return None
                 params[part[1:-1]] = segments[i]
             elif part != segments[i]:
                 return None

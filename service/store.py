@@ -81,7 +81,7 @@ CREATE TABLE attempts (
     exited_at REAL,
     exit_code INTEGER,
     events_offset INTEGER NOT NULL DEFAULT 0,
-    error TEXT,
+    reason TEXT,                     -- why it ended, when not in success
     UNIQUE (run_id, number)
 );
 CREATE INDEX attempts_status ON attempts(status);

@@ -1,0 +1,155 @@
+"""Real sweeps: a coordinator subprocess, real worker processes running tiny synthetic runs."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+
+import pytest
+from svc_helpers import TINY, wait_for
+
+from service.executor import same_process
+
+pytestmark = pytest.mark.slow
+
+
+def _sweep(name: str, epochs: int = 5, **extra) -> dict:
+    return {"name": name, "base": {**TINY, "epochs": epochs}, **extra}
+
+
+def _running_attempt(srv, run_id: str, min_epoch: int = 1):
+    """The run's live attempt once it is training past ``min_epoch``, else None."""
+    run = srv.get(f"/runs/{run_id}")
+    prog = run["progress"] or {}
+    if run["status"] != "running" or prog.get("stage") != "train" \
+            or prog.get("epoch", 0) < min_epoch:
+        return None
+    live = [a for a in run["attempt_list"] if a["status"] == "running" and a["pid"]]
+    return live[-1] if live else None
+
+
+def _events(srv, run_id: str) -> list[dict]:
+    return srv.get(f"/runs/{run_id}/events?limit=1000")["items"]
+
+
+def test_sweep_completes_duplicates_are_reused_and_cli_waits(server, tmp_path):
+    srv = server(workers=2)
+    body = _sweep("grid", grid={"method": ["c3dm", "conv-mlp"], "drift": [True, False]})
+    _, _, first = srv.post("/sweeps", body, expect=201)
+    assert first["runs_total"] == 3  # conv-mlp x drift collapses into one run
+    spec_file = tmp_path / "sweep.json"
+    spec_file.write_text(json.dumps(body))
+    # the same sweep again while the first is still running: its runs must not run twice
+    out = subprocess.run([sys.executable, "-m", "c3dm.cli", "sweep", "submit", str(spec_file),
+                          "--wait", "--json", "--server", srv.base], capture_output=True,
+                         text=True, timeout=180)
+    assert out.returncode == 0, out.stderr
+    second = json.loads(out.stdout)
+    assert second["status"] == "succeeded" and second["counts"]["succeeded"] == 3
+    assert "runs" in out.stderr and "ETA" in out.stderr  # the progress bar
+    done = srv.wait_sweep(first["id"])
+    assert done["status"] == "succeeded" and done["progress"] == 1.0 and done["eta_s"] == 0
+    originals = {r["key"]: r for r in srv.runs(first["id"])}
+    for r in originals.values():
+        assert r["status"] == "succeeded" and r["attempts"] == 1
+        assert r["metrics"]["run_key"] == r["key"]
+        assert [e["event"] for e in _events(srv, r["id"])].count("done") == 1
+        full = srv.get(f"/runs/{r['id']}")
+        assert f"/runs/{r['id']}/artifacts/metrics.json" in full["artifacts"]
+        metrics = srv.get(f"/runs/{r['id']}/artifacts/metrics.json")
+        assert metrics["run_key"] == r["key"]
+        assert b"torch threads: 1" in srv.get(f"/runs/{r['id']}/log")
+    for r in srv.runs(second["id"]):  # linked at dispatch time, never started
+        assert r["reused_from"] == originals[r["key"]]["id"] and r["attempts"] == 0
+    _, _, third = srv.post("/sweeps", body, expect=201)  # linked at submission
+    assert (third["runs_new"], third["runs_reused"], third["status"]) == (0, 3, "succeeded")
+    reused = srv.runs(third["id"])[0]
+    assert srv.get(f"/runs/{reused['id']}/artifacts/spec.json")["seed"] == 0
+    status = subprocess.run([sys.executable, "-m", "c3dm.cli", "sweep", "status", third["id"],
+                             "--server", srv.base], capture_output=True, text=True, timeout=60)
+    assert status.returncode == 0 and "succeeded" in status.stdout
+    _, _, forced = srv.post("/sweeps", {**body, "force": True}, expect=201)
+    assert forced["runs_new"] == 3
+    srv.post(f"/sweeps/{forced['id']}/cancel", expect=200)
+
+
+def test_cancel_kills_the_process_group_and_retry_requeues(server):
+    srv = server(workers=1)
+    _, _, sweep = srv.post("/sweeps", _sweep("cancel", epochs=2000), expect=201)
+    run_id = srv.runs(sweep["id"])[0]["id"]
+    attempt = wait_for(lambda: _running_attempt(srv, run_id), 60, 0.1, "training")
+    s = subprocess.run([sys.executable, "-m", "c3dm.cli", "sweep", "cancel", sweep["id"],
+                        "--server", srv.base], capture_output=True, text=True, timeout=60)
+    assert s.returncode == 0 and "cancelled" in s.stdout, s.stderr
+    wait_for(lambda: not same_process(attempt["pid"], attempt["proc_start"]), 5, 0.05,
+             "the worker to die")
+    run = wait_for(lambda: (r := srv.get(f"/runs/{run_id}"))["attempt_list"][0]["status"]
+                   == "cancelled" and r, 10, 0.1, "the attempt to be recorded")
+    assert run["status"] == "cancelled" and run["error"]["code"] == "cancelled"
+    assert srv.get(f"/sweeps/{sweep['id']}")["status"] == "cancelled"
+    again = srv.post(f"/sweeps/{sweep['id']}/retry", expect=200)[2]
+    assert again["counts"]["cancelled"] == 0 and again["status"] in ("queued", "running")
+    second = wait_for(lambda: _running_attempt(srv, run_id), 60, 0.1, "the retried run")
+    assert second["number"] == 2
+    srv.post(f"/sweeps/{sweep['id']}/cancel", expect=200)
+    wait_for(lambda: not same_process(second["pid"], second["proc_start"]), 5, 0.05,
+             "the retried worker to die")
+
+
+def test_worker_killed_with_sigkill_is_retried_and_resumes(server):
+    srv = server(workers=1)
+    _, _, sweep = srv.post("/sweeps", _sweep("kill-worker", epochs=60), expect=201)
+    run_id = srv.runs(sweep["id"])[0]["id"]
+    attempt = wait_for(lambda: _running_attempt(srv, run_id, min_epoch=8), 90, 0.05,
+                       "training past a checkpoint")
+    assert same_process(attempt["pid"], attempt["proc_start"])
+    os.kill(attempt["pid"], signal.SIGKILL)  # exactly the worker this sweep started
+    done = srv.wait_sweep(sweep["id"], 120)
+    assert done["status"] == "succeeded"
+    run = srv.get(f"/runs/{run_id}")
+    assert [a["status"] for a in run["attempt_list"]] == ["crashed", "succeeded"]
+    assert run["attempt_list"][0]["exit_code"] == -signal.SIGKILL
+    assert run["attempts"] == 2 and run["metrics"]["success_rate"] >= 0
+    assert b"resumed training from epoch" in srv.get(f"/runs/{run_id}/log")
+
+
+def test_coordinator_killed_with_sigkill_restarts_and_finishes(server, tmp_path):
+    data = tmp_path / "data"
+    srv = server(workers=2, data_dir=data)
+    body = _sweep("kill-coordinator", epochs=40, grid={"demos": [4, 5, 6]})
+    _, _, sweep = srv.post("/sweeps", body, expect=201)
+    runs = srv.runs(sweep["id"])
+    assert len(runs) == 3
+    live = wait_for(lambda: _running_attempt(srv, runs[0]["id"], 3), 90, 0.05, "training")
+    srv.kill9()
+    assert same_process(live["pid"], live["proc_start"])  # the worker outlives it
+    srv2 = server(workers=2, data_dir=data)  # a new coordinator on the same data folder
+    done = srv2.wait_sweep(sweep["id"], 150)
+    assert done["status"] == "succeeded" and done["counts"]["succeeded"] == 3
+    for r in srv2.runs(sweep["id"]):
+        full = srv2.get(f"/runs/{r['id']}")
+        statuses = [a["status"] for a in full["attempt_list"]]
+        assert statuses.count("succeeded") == 1, statuses  # exactly one result per run
+        assert r["metrics"]["run_key"] == r["key"]
+        assert [e["event"] for e in _events(srv2, r["id"])].count("done") == 1
+    first = srv2.get(f"/runs/{runs[0]['id']}")
+    assert first["attempt_list"][0]["pid"] == live["pid"]  # adopted, not started again
+    assert first["attempts"] == 1
+    metrics = srv2.get("/metrics").decode()
+    assert "c3dm_worker_adopted_total" in metrics
+
+
+def test_time_limit_stops_the_run(server):
+    srv = server(workers=1)
+    _, _, sweep = srv.post("/sweeps", _sweep("slow", epochs=2000, time_limit_s=4), expect=201)
+    done = srv.wait_sweep(sweep["id"], 60)
+    assert done["status"] == "failed"
+    run = srv.runs(sweep["id"])[0]
+    assert run["error"]["code"] == "time_limit"
+    full = srv.get(f"/runs/{run['id']}")
+    attempt = full["attempt_list"][0]
+    assert attempt["status"] == "timeout" and len(full["attempt_list"]) == 1
+    assert not same_process(attempt["pid"], attempt["proc_start"])
