@@ -148,35 +148,25 @@ def create_sweep(req):
     return _resp(201, _summary(sweep), headers={"Location": f"/sweeps/{sweep_id}"})
 
 
-def _counts(store, sweep_id: str) -> dict[str, int]:
-    rows = store.read().execute("SELECT status, count(*) FROM runs WHERE sweep_id = ? GROUP BY "
-                                "status", (sweep_id,)).fetchall()
-    got = dict(rows)
-    return {s: got.get(s, 0) for s in STATUSES}
-
-
 def sweep_view(app, sweep: dict) -> dict:
     """A sweep with counts by status, progress fraction and ETA (seconds, or null)."""
     store = app.store
-    counts = _counts(store, sweep["id"])
+    counts = sweep["counts"] or {s: 0 for s in STATUSES}
     total = sweep["runs_total"] or 1
-    running = store.all("SELECT progress, started_at FROM runs WHERE sweep_id = ? AND status = "
-                        "'running'", (sweep["id"],))
-    fractions = [(r["progress"] or {}).get("fraction", 0.0) for r in running]
-    finished = sum(counts[s] for s in DONE)
-    progress = (finished + sum(fractions)) / total
-    # ETA: mean wall time of this sweep's own finished runs (else running ones' pace), spread
-    # over the workers the remaining runs can use
-    mean = store.read().execute(
-        "SELECT avg(finished_at - started_at) FROM runs WHERE sweep_id = ? AND status = "
-        "'succeeded' AND reused_from IS NULL", (sweep["id"],)).fetchone()[0]
     now = time.time()
-    if mean is None:
-        paces = [(now - r["started_at"]) / f for r, f in zip(running, fractions, strict=True)
-                 if r["started_at"] and f >= 0.05]
-        mean = sum(paces) / len(paces) if paces else None
+    # running runs' summed progress, and their pace (elapsed / fraction) as an ETA fallback
+    n_run, frac_sum, pace = store.read().execute(
+        "SELECT count(*), total(coalesce(json_extract(progress, '$.fraction'), 0)), "
+        "avg(CASE WHEN json_extract(progress, '$.fraction') >= 0.05 THEN (? - started_at) / "
+        "json_extract(progress, '$.fraction') END) FROM runs WHERE sweep_id = ? AND status = "
+        "'running'", (now, sweep["id"])).fetchone()
+    finished = sum(counts[s] for s in DONE)
+    progress = (finished + frac_sum) / total
+    # ETA: mean wall time of this sweep's own finished runs (else the running ones' pace),
+    # spread over the workers the remaining runs can use
+    mean = sweep["mean_run_s"] if sweep["mean_run_s"] is not None else pace
     eta = None
-    left = counts["queued"] + sum(1 - f for f in fractions)
+    left = counts["queued"] + n_run - frac_sum
     if counts["queued"] + counts["running"] == 0:
         eta = 0.0
     elif mean is not None:

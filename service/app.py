@@ -16,6 +16,7 @@ import hmac
 import json
 import logging
 import os
+import socket
 import threading
 import time
 from dataclasses import dataclass, field
@@ -157,8 +158,6 @@ class Server(ThreadingHTTPServer):
 
     def __init__(self, address, handler):
         if ":" in address[0]:
-            import socket
-
             self.address_family = socket.AF_INET6
         super().__init__(address, handler)
 
@@ -168,6 +167,11 @@ class Handler(BaseHTTPRequestHandler):
     server_version = "c3dm-coordinator/0.1"
     timeout = 60  # an idle keep-alive connection is closed after this
     server: Server
+
+    def setup(self):
+        super().setup()
+        with contextlib.suppress(OSError):
+            self.connection.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
     def log_message(self, format, *args):  # noqa: A002 - http.server's signature
         log.debug("%s %s", self.address_string(), format % args)
@@ -283,8 +287,11 @@ class Handler(BaseHTTPRequestHandler):
                 self.send_header(k, v)
             if self.close_connection and "Connection" not in resp.headers:
                 self.send_header("Connection", "close")
-            self.end_headers()
+            # headers and body in one write: two small writes meet Nagle and the client's
+            # delayed ACK and cost ~40 ms a response on keep-alive connections
+            self._headers_buffer.append(b"\r\n")
             if self.command != "HEAD":
-                self.wfile.write(payload)
+                self._headers_buffer.append(payload)
+            self.flush_headers()
         except (BrokenPipeError, ConnectionResetError):
             self.close_connection = True

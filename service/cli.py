@@ -229,8 +229,7 @@ def cmd_bench(args) -> int:
 
     if args.runs < 1 or args.clients < 1 or args.seconds <= 0 or args.overhead_runs < 0:
         raise UsageError("--runs, --clients and --seconds must be positive")
-    result = run_bench(args.runs, args.clients, args.seconds, args.overhead_runs,
-                       progress=not args.json)
+    result = run_bench(args.runs, args.clients, args.seconds, args.overhead_runs)
     print(json.dumps(result, indent=2) if args.json else _bench_text(result))
     return 0
 

@@ -36,6 +36,8 @@ CREATE TABLE sweeps (
     runs_total INTEGER NOT NULL,
     runs_new INTEGER NOT NULL,
     runs_reused INTEGER NOT NULL,
+    counts TEXT,                     -- runs by status, kept by refresh_sweep
+    mean_run_s REAL,                 -- mean wall time of its succeeded runs (for the ETA)
     created_at REAL NOT NULL,
     updated_at REAL NOT NULL,
     finished_at REAL
@@ -108,7 +110,7 @@ CREATE TABLE schedules (             -- filled by the schedules issue; no logic 
 """),
 ]
 
-JSON_COLUMNS = ("spec", "report", "progress", "metrics", "error", "data")
+JSON_COLUMNS = ("spec", "report", "progress", "metrics", "error", "data", "counts")
 
 
 def row_dict(row: sqlite3.Row | None) -> dict | None:
@@ -194,23 +196,29 @@ class Store:
 
 
 def refresh_sweep(c: sqlite3.Connection, sweep_id: str, now: float | None = None) -> str:
-    """Recompute a sweep's status from its runs' (inside the caller's transaction)."""
+    """Recompute a sweep's status and counts from its runs' (inside the caller's
+    transaction); every run transition calls it, so ``GET /sweeps/{id}`` reads one row."""
     now = now or time.time()
-    counts = dict(c.execute("SELECT status, count(*) FROM runs WHERE sweep_id = ? GROUP BY "
-                            "status", (sweep_id,)).fetchall())
-    cancelled_flag, old = c.execute("SELECT cancelled, status FROM sweeps WHERE id = ?",
-                                    (sweep_id,)).fetchone()
-    active = counts.get("queued", 0) + counts.get("running", 0)
-    finished = sum(counts.get(s, 0) for s in DONE)
+    got = dict(c.execute("SELECT status, count(*) FROM runs WHERE sweep_id = ? GROUP BY "
+                         "status", (sweep_id,)).fetchall())
+    counts = {s: got.get(s, 0) for s in STATUSES}
+    mean = c.execute("SELECT avg(finished_at - started_at) FROM runs WHERE sweep_id = ? AND "
+                     "status = 'succeeded' AND reused_from IS NULL", (sweep_id,)).fetchone()[0]
+    cancelled_flag = c.execute("SELECT cancelled FROM sweeps WHERE id = ?",
+                               (sweep_id,)).fetchone()[0]
+    active = counts["queued"] + counts["running"]
+    finished = sum(counts[s] for s in DONE)
     if active:
-        status = "running" if counts.get("running", 0) or finished else "queued"
-    elif cancelled_flag or counts.get("cancelled", 0) and not counts.get("failed", 0):
+        status = "running" if counts["running"] or finished else "queued"
+    elif cancelled_flag or counts["cancelled"] and not counts["failed"]:
         status = "cancelled"
-    elif counts.get("failed", 0):
+    elif counts["failed"]:
         status = "failed"
     else:
         status = "succeeded"
-    if status != old:
-        c.execute("UPDATE sweeps SET status = ?, updated_at = ?, finished_at = ? WHERE id = ?",
-                  (status, now, None if active else now, sweep_id))
+    finished_at = None if active else now
+    c.execute("UPDATE sweeps SET status = ?, counts = ?, mean_run_s = ?, updated_at = ?, "
+              "finished_at = CASE WHEN ? = status AND finished_at IS NOT NULL THEN finished_at "
+              "ELSE ? END WHERE id = ?",
+              (status, dumps(counts), mean, now, status, finished_at, sweep_id))
     return status

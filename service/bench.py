@@ -1,0 +1,221 @@
+"""``c3dm bench api``: the coordinator's throughput, latency and per-run overhead.
+
+1. **API** (a coordinator subprocess without workers, on a free loopback port): one sweep of
+   ``runs`` runs is posted (10 000 by default, demos x seeds, 100 x 100: its submit time is
+   reported too), a tenth of
+   them are marked running, then ``clients`` threads, each on its own keep-alive connection,
+   hammer ``GET /sweeps/{id}`` and then ``POST /runs/{id}/events`` (one progress event per
+   request, to random running runs) for ``seconds`` each: requests/s, p50/p99 latency.
+2. **Overhead** (a coordinator with as many workers as cores): tiny synthetic runs, a batch
+   of ``workers`` at a time so each finds a free slot; from the coordinator's own timestamps,
+   queued -> worker process started, and worker exit (``waitpid`` returned) -> result
+   committed; also the worker's ``done`` event -> result (adds the worker's interpreter exit).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import http.client
+import json
+import os
+import random
+import re
+import signal
+import sqlite3
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+TINY = {"task": "synthetic", "epochs": 3, "demos": 4, "batch_size": 8, "eval_episodes": 1,
+        "image_size": 32}
+
+
+def _pct(values: list[float], q: float) -> float:
+    s = sorted(values)
+    return s[min(len(s) - 1, int(round(q * (len(s) - 1))))] if s else float("nan")
+
+
+class _Server:
+    def __init__(self, data_dir: Path, workers: int):
+        self.data_dir, self.workers = data_dir, workers
+
+    def __enter__(self):
+        log = self.data_dir / "serve.log"
+        self.data_dir.mkdir(parents=True, exist_ok=True)
+        env = {k: v for k, v in os.environ.items() if k != "C3DM_API_TOKEN"}
+        with open(log, "wb") as err:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "c3dm.cli", "serve", "--port", "0", "--data-dir",
+                 str(self.data_dir), "--workers", str(self.workers), "--log-level", "WARNING"],
+                stdout=subprocess.DEVNULL, stderr=err, env=env, start_new_session=True)
+        deadline = time.time() + 30
+        while time.time() < deadline:
+            m = re.search(r"on http://([\d.]+):(\d+)", log.read_text())
+            if m:
+                self.host, self.port = m.group(1), int(m.group(2))
+                return self
+            if self.proc.poll() is not None:
+                break
+            time.sleep(0.05)
+        raise RuntimeError(f"the coordinator did not start: {log.read_text()[-2000:]}")
+
+    def __exit__(self, *exc):
+        self.proc.send_signal(signal.SIGTERM)
+        try:
+            self.proc.wait(30)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+    def conn(self) -> http.client.HTTPConnection:
+        return http.client.HTTPConnection(self.host, self.port, timeout=60)
+
+    def call(self, method: str, path: str, body=None):
+        c = self.conn()
+        try:
+            data = None if body is None else json.dumps(body).encode()
+            c.request(method, path, body=data, headers={"Content-Type": "application/json"})
+            r = c.getresponse()
+            payload = r.read()
+            if r.status >= 400:
+                raise RuntimeError(f"{method} {path}: {r.status} {payload[:300]!r}")
+            return json.loads(payload)
+        finally:
+            c.close()
+
+
+def _load(srv: _Server, clients: int, seconds: float, request) -> dict:
+    """``clients`` threads calling ``request(conn, rng)`` for ``seconds``."""
+    lat: list[list[float]] = [[] for _ in range(clients)]
+    errors = [0] * clients
+    start = threading.Barrier(clients + 1)
+    stop_at = [0.0]
+
+    def worker(i: int) -> None:
+        conn, rng = srv.conn(), random.Random(i)
+        start.wait()
+        while time.perf_counter() < stop_at[0]:
+            t0 = time.perf_counter()
+            try:
+                ok = request(conn, rng)
+            except (OSError, http.client.HTTPException):
+                conn.close()
+                conn, ok = srv.conn(), False
+            lat[i].append(time.perf_counter() - t0)
+            errors[i] += not ok
+        conn.close()
+
+    threads = [threading.Thread(target=worker, args=(i,)) for i in range(clients)]
+    for t in threads:
+        t.start()
+    stop_at[0] = time.perf_counter() + seconds
+    t0 = time.perf_counter()
+    start.wait()
+    for t in threads:
+        t.join()
+    wall = time.perf_counter() - t0
+    flat = [x for xs in lat for x in xs]
+    return {"requests": len(flat), "errors": sum(errors),
+            "requests_per_s": round(len(flat) / wall, 1),
+            "p50_ms": round(1000 * _pct(flat, 0.5), 3), "p99_ms": round(1000 * _pct(flat, 0.99),
+                                                                        3)}
+
+
+def _api(tmp: Path, runs: int, clients: int, seconds: float, say) -> dict:
+    with _Server(tmp / "api", 0) as srv:
+        say(f"posting a sweep of {runs} runs")
+        t0 = time.perf_counter()
+        side = max(1, int(runs ** 0.5))
+        demos = list(range(1, side + 1))
+        seeds = list(range(-(-runs // side)))
+        sweep = srv.call("POST", "/sweeps", {"name": "bench", "base": TINY,
+                                             "grid": {"demos": demos}, "seeds": seeds})
+        runs = sweep["runs_total"]
+        submit_s = time.perf_counter() - t0
+        db = sqlite3.connect(tmp / "api" / "coordinator.db", timeout=30)
+        with db:  # a tenth running, as if dispatched (this coordinator has no workers)
+            db.execute("UPDATE runs SET status = 'running', started_at = ? WHERE seq IN "
+                       "(SELECT seq FROM runs ORDER BY seq LIMIT ?)", (time.time(),
+                                                                      max(1, runs // 10)))
+        running = [r[0] for r in db.execute("SELECT id FROM runs WHERE status = 'running'")]
+        db.close()
+        path = f"/sweeps/{sweep['id']}"
+
+        def get(conn, rng) -> bool:
+            conn.request("GET", path)
+            r = conn.getresponse()
+            r.read()
+            return r.status == 200
+
+        def post(conn, rng) -> bool:
+            run_id = rng.choice(running)
+            ev = {"events": [{"event": "progress", "stage": "train", "epoch": rng.randint(1, 9),
+                              "epochs": 10, "loss": rng.random(), "t": time.time()}]}
+            conn.request("POST", f"/runs/{run_id}/events", body=json.dumps(ev).encode(),
+                         headers={"Content-Type": "application/json"})
+            r = conn.getresponse()
+            r.read()
+            return r.status == 202
+
+        say(f"GET {path}: {clients} clients for {seconds:g} s")
+        get_stats = _load(srv, clients, seconds, get)
+        say(f"POST /runs/{{id}}/events: {clients} clients for {seconds:g} s")
+        post_stats = _load(srv, clients, seconds, post)
+        post_stats["events_per_s"] = post_stats["requests_per_s"]
+    return {"runs_in_db": runs, "submit_s": round(submit_s, 3), "get_sweep": get_stats,
+            "post_events": post_stats}
+
+
+def _overhead(tmp: Path, n: int, say) -> dict:
+    workers = len(os.sched_getaffinity(0))
+    rows: list[dict] = []
+    with _Server(tmp / "overhead", workers) as srv:
+        seed = 0
+        while len(rows) < n:
+            batch = min(workers, n - len(rows))
+            say(f"overhead: {batch} tiny runs ({len(rows)}/{n} done)")
+            sweep = srv.call("POST", "/sweeps", {"name": "overhead", "base": TINY,
+                                                 "seeds": list(range(seed, seed + batch))})
+            seed += batch
+            deadline = time.time() + 300
+            while srv.call("GET", f"/sweeps/{sweep['id']}")["status"] not in (
+                    "succeeded", "failed", "cancelled"):
+                if time.time() > deadline:
+                    raise RuntimeError("overhead runs did not finish in 5 minutes")
+                time.sleep(0.2)
+            for r in srv.call("GET", f"/sweeps/{sweep['id']}/runs")["items"]:
+                full = srv.call("GET", f"/runs/{r['id']}")
+                a = full["attempt_list"][-1]
+                events = srv.call("GET", f"/runs/{r['id']}/events?limit=1000")["items"]
+                done_t = next((e["t"] for e in events if e.get("event") == "done"), None)
+                rows.append({"queued": full["queued_at"], "started": a["started_at"],
+                             "exited": a["exited_at"], "recorded": full["finished_at"],
+                             "done": done_t, "ok": full["status"] == "succeeded"})
+
+    def stats(xs: list[float]) -> dict:
+        return {"p50": round(_pct(xs, 0.5), 2), "max": round(max(xs), 2)} if xs else {}
+
+    return {"runs": len(rows), "workers": workers, "succeeded": sum(r["ok"] for r in rows),
+            "queued_to_start_ms": stats([1000 * (r["started"] - r["queued"]) for r in rows]),
+            "exit_to_result_ms": stats([1000 * (r["recorded"] - r["exited"]) for r in rows]),
+            "done_event_to_result_ms": stats([1000 * (r["recorded"] - r["done"])
+                                              for r in rows if r["done"]])}
+
+
+def run_bench(runs: int, clients: int, seconds: float, overhead_runs: int) -> dict:
+    def say(msg: str) -> None:
+        print(f"bench api: {msg}", file=sys.stderr, flush=True)
+
+    with tempfile.TemporaryDirectory(prefix="c3dm-bench-api-") as d:
+        tmp = Path(d)
+        out = {"runs_in_db": runs, "clients": clients, "seconds": seconds,
+               "cores": len(os.sched_getaffinity(0))}
+        out.update(_api(tmp, runs, clients, seconds, say))
+        if overhead_runs:
+            out["overhead"] = _overhead(tmp, overhead_runs, say)
+        with contextlib.suppress(OSError):
+            out["db_mb"] = round((tmp / "api" / "coordinator.db").stat().st_size / 2**20, 1)
+    return out
