@@ -25,8 +25,13 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	MUJOCO_GL=egl $(BIN)/python -m pytest
 
+# the coordinator on 127.0.0.1:$(PORT), data under ./var, as many workers as cores
+HOST ?= 127.0.0.1
+PORT ?= 8321
+DATA ?= var
+WORKERS ?= $(shell nproc)
 serve: $(STAMP)
-	@echo "c3dm serve: not yet — the coordinator lands with the service issue."
+	MUJOCO_GL=egl $(BIN)/c3dm serve --host $(HOST) --port $(PORT) --data-dir $(DATA) --workers $(WORKERS)
 
 bench: $(STAMP)
 	$(BIN)/c3dm bench synthetic --quick --json
