@@ -81,6 +81,25 @@ class Request:
                            [{"path": "(body)", "message": str(exc)}]) from None
 
 
+def _wants_html(accept: str) -> bool:
+    """True when the client prefers text/html to JSON (a browser); JSON is the default."""
+    best: dict[str, float] = {}
+    for part in accept.split(","):
+        media, _, params = part.strip().partition(";")
+        q = 1.0
+        for p in params.split(";"):
+            k, _, v = p.strip().partition("=")
+            if k == "q":
+                try:
+                    q = float(v)
+                except ValueError:
+                    q = 0.0
+        best[media.strip().lower()] = max(q, best.get(media.strip().lower(), 0.0))
+    html = best.get("text/html", 0.0)
+    return html > 0 and html > max(best.get("application/json", 0.0), best.get("*/*", 0.0)
+                                   if "text/html" not in best else 0.0)
+
+
 def _no_constant(name: str):
     raise ValueError(f"{name} is not JSON")
 
@@ -223,7 +242,10 @@ class Handler(BaseHTTPRequestHandler):
             body = self._read_body() if self.command == "POST" else self._discard_body()
             query = parse_qs(split.query, keep_blank_values=True, max_num_fields=50)
             req = Request(app, self.command, raw, params, query, self.headers, body)
-            resp = route.handler(req)
+            handler = route.handler
+            if route.html is not None and _wants_html(self.headers.get("Accept", "")):
+                handler = route.html  # a page beside the JSON (report pages, later)
+            resp = handler(req)
         except ApiError as exc:
             resp = Response(exc.status, exc.body(), headers=exc.headers)
             if not self._consumed and (self.headers.get("Content-Length", "0") != "0"

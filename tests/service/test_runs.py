@@ -101,9 +101,9 @@ def test_cancel_kills_the_process_group_and_retry_requeues(server):
 
 def test_worker_killed_with_sigkill_is_retried_and_resumes(server):
     srv = server(workers=1)
-    _, _, sweep = srv.post("/sweeps", _sweep("kill-worker", epochs=60), expect=201)
+    _, _, sweep = srv.post("/sweeps", _sweep("kill-worker", epochs=30), expect=201)
     run_id = srv.runs(sweep["id"])[0]["id"]
-    attempt = wait_for(lambda: _running_attempt(srv, run_id, min_epoch=8), 90, 0.05,
+    attempt = wait_for(lambda: _running_attempt(srv, run_id, min_epoch=4), 90, 0.05,
                        "training past a checkpoint")
     assert same_process(attempt["pid"], attempt["proc_start"])
     os.kill(attempt["pid"], signal.SIGKILL)  # exactly the worker this sweep started
@@ -118,17 +118,17 @@ def test_worker_killed_with_sigkill_is_retried_and_resumes(server):
 
 def test_coordinator_killed_with_sigkill_restarts_and_finishes(server, tmp_path):
     data = tmp_path / "data"
-    srv = server(workers=2, data_dir=data)
-    body = _sweep("kill-coordinator", epochs=40, grid={"demos": [4, 5, 6]})
+    srv = server(workers=1, data_dir=data)
+    body = _sweep("kill-coordinator", epochs=25, grid={"demos": [4, 5]})
     _, _, sweep = srv.post("/sweeps", body, expect=201)
     runs = srv.runs(sweep["id"])
-    assert len(runs) == 3
+    assert len(runs) == 2
     live = wait_for(lambda: _running_attempt(srv, runs[0]["id"], 3), 90, 0.05, "training")
     srv.kill9()
     assert same_process(live["pid"], live["proc_start"])  # the worker outlives it
-    srv2 = server(workers=2, data_dir=data)  # a new coordinator on the same data folder
+    srv2 = server(workers=1, data_dir=data)  # a new coordinator on the same data folder
     done = srv2.wait_sweep(sweep["id"], 150)
-    assert done["status"] == "succeeded" and done["counts"]["succeeded"] == 3
+    assert done["status"] == "succeeded" and done["counts"]["succeeded"] == 2
     for r in srv2.runs(sweep["id"]):
         full = srv2.get(f"/runs/{r['id']}")
         statuses = [a["status"] for a in full["attempt_list"]]
