@@ -240,7 +240,18 @@ class Handler(BaseHTTPRequestHandler):
             if route.auth:
                 app.check_token(self.headers)
             body = self._read_body() if self.command == "POST" else self._discard_body()
-            query = parse_qs(split.query, keep_blank_values=True, max_num_fields=50)
+            try:
+                query = parse_qs(split.query, keep_blank_values=True, max_num_fields=50,
+                                 strict_parsing=False, errors="strict")
+            except (ValueError, UnicodeDecodeError):
+                raise ApiError(400, "invalid_query", "the query string cannot be parsed",
+                               [{"path": "(query)", "message": "too many fields or not UTF-8"}]
+                               ) from None
+            known = {q.name for q in route.query}
+            if unknown := sorted(set(query) - known):
+                raise ApiError(400, "invalid_query", f"unknown query parameter {unknown[0]!r}",
+                               [{"path": f"query.{k}", "message": "allowed: " + (
+                                   ", ".join(sorted(known)) or "none")} for k in unknown])
             req = Request(app, self.command, raw, params, query, self.headers, body)
             handler = route.handler
             if route.html is not None and _wants_html(self.headers.get("Accept", "")):

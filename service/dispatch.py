@@ -169,6 +169,7 @@ class Dispatcher:
         else:
             a_status, outcome = ("lost" if rc is None else "crashed"), "crashed"
         reason = _exit_reason(rc, h)
+        log.info("run %s: worker pid %d ended (%s): %s", h.run_id, h.pid, a_status, reason)
         with self.store.tx() as c:
             c.execute("UPDATE attempts SET status = ?, exit_code = ?, exited_at = ?, reason = ? "
                       "WHERE id = ?", (a_status, rc, h.exited_at or now,
@@ -297,6 +298,7 @@ class Dispatcher:
         self.handles[run["id"]] = h
         self.slots[run["id"]] = slot
         self.stats["started"] += 1
+        log.info("run %s attempt %d started: pid %d, slot %d", run["id"], number, h.pid, slot)
         return True
 
     # -- restart --------------------------------------------------------------------------

@@ -89,6 +89,8 @@ BAD = [
     ("bad limit", "GET", "/sweeps?limit=0", None, {}, 400, "query.limit"),
     ("limit not a number", "GET", "/sweeps?limit=ten", None, {}, 400, "query.limit"),
     ("bad cursor", "GET", "/sweeps?cursor=zz", None, {}, 400, "query.cursor"),
+    ("unknown query parameter", "GET", "/sweeps?colour=red", None, {}, 400, "query.colour"),
+    ("query on a route without any", "GET", "/healthz?x=1", None, {}, 400, "query.x"),
     ("bad Idempotency-Key", "POST", "/sweeps", GOOD, {"Idempotency-Key": "a\tb"}, 400,
      "headers.Idempotency-Key"),
     ("events to unknown run", "POST", "/runs/run_0/events", {"events": [{"event": "x"}]}, {},
@@ -331,3 +333,12 @@ def test_artifact_paths_stay_in_the_run_folder(api, tmp_path, path, status):
     assert got == status, data
     assert set(data["error"]) == {"code", "message", "details"}
     assert b"secret" not in json.dumps(data).encode()
+
+
+def test_serve_refuses_a_public_address_without_a_token(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "C3DM_API_TOKEN"}
+    out = subprocess.run([sys.executable, "-m", "c3dm.cli", "serve", "--host", "0.0.0.0",
+                          "--port", "0", "--data-dir", str(tmp_path)], capture_output=True,
+                         text=True, env=env, timeout=60)
+    assert out.returncode == 2 and "C3DM_API_TOKEN" in out.stderr
+    assert "Traceback" not in out.stderr
