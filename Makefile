@@ -11,7 +11,8 @@ $(BIN)/python:
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 
-$(STAMP): $(BIN)/python pyproject.toml
+# a new top-level package (service/, reports/) needs a fresh editable install to be importable
+$(STAMP): $(BIN)/python pyproject.toml $(wildcard */__init__.py)
 	$(BIN)/python -m pip install -q -e ".[test]"
 	@touch $(STAMP)
 

@@ -235,6 +235,8 @@ class Dispatcher:
         for run in queued:
             if free <= 0:
                 break
+            if run["id"] in self.handles:
+                continue  # cancelled and retried before its old worker was reaped
             if run["key"] in running_keys and not run["force"]:
                 continue  # the same run is running for another sweep: wait for its result
             if not run["force"] and self._link_existing(run):

@@ -94,9 +94,17 @@ def test_cancel_kills_the_process_group_and_retry_requeues(server):
     assert again["counts"]["cancelled"] == 0 and again["status"] in ("queued", "running")
     second = wait_for(lambda: _running_attempt(srv, run_id), 60, 0.1, "the retried run")
     assert second["number"] == 2
+    # cancel and retry at once, before the worker is reaped: one attempt at a time still
     srv.post(f"/sweeps/{sweep['id']}/cancel", expect=200)
-    wait_for(lambda: not same_process(second["pid"], second["proc_start"]), 5, 0.05,
-             "the retried worker to die")
+    srv.post(f"/sweeps/{sweep['id']}/retry", expect=200)
+    third = wait_for(lambda: _running_attempt(srv, run_id), 60, 0.1, "the third attempt")
+    assert third["number"] == 3
+    assert not same_process(second["pid"], second["proc_start"])
+    run = srv.get(f"/runs/{run_id}")
+    assert [a["status"] for a in run["attempt_list"]] == ["cancelled", "cancelled", "running"]
+    srv.post(f"/sweeps/{sweep['id']}/cancel", expect=200)
+    wait_for(lambda: not same_process(third["pid"], third["proc_start"]), 5, 0.05,
+             "the last worker to die")
 
 
 def test_worker_killed_with_sigkill_is_retried_and_resumes(server):
