@@ -162,8 +162,7 @@ def test_create_get_list_and_paginate(api):
     assert headers["Location"] == f"/sweeps/{created['id']}"
     assert (created["runs_total"], created["runs_new"], created["runs_reused"]) == (4, 4, 0)
     assert created["status"] == "queued"
-    s = call(api.base, "GET", created["Location"] if "Location" in created else
-             headers["Location"])[2]
+    s = call(api.base, "GET", headers["Location"])[2]
     assert s["counts"]["queued"] == 4 and s["progress"] == 0.0 and s["eta_s"] is None
     runs = call(api.base, "GET", f"/sweeps/{created['id']}/runs?limit=3")[2]
     assert len(runs["items"]) == 3 and runs["next_cursor"]
