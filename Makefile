@@ -11,7 +11,8 @@ $(BIN)/python:
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 
-$(STAMP): $(BIN)/python pyproject.toml
+# a new top-level package (service/, reports/) needs a fresh editable install to be importable
+$(STAMP): $(BIN)/python pyproject.toml $(wildcard */__init__.py)
 	$(BIN)/python -m pip install -q -e ".[test]"
 	@touch $(STAMP)
 
@@ -24,8 +25,13 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	MUJOCO_GL=egl $(BIN)/python -m pytest
 
+# the coordinator on 127.0.0.1:$(PORT), data under ./var, as many workers as cores
+HOST ?= 127.0.0.1
+PORT ?= 8321
+DATA ?= var
+WORKERS ?= $(shell nproc)
 serve: $(STAMP)
-	@echo "c3dm serve: not yet — the coordinator lands with the service issue."
+	MUJOCO_GL=egl $(BIN)/c3dm serve --host $(HOST) --port $(PORT) --data-dir $(DATA) --workers $(WORKERS)
 
 bench: $(STAMP)
 	$(BIN)/c3dm bench synthetic --quick --json
