@@ -73,14 +73,19 @@ def _schemas() -> dict:
 
 def _content(route, status: int, schema_name: str) -> dict:
     if schema_name == "text":
-        return {"text/plain": {"schema": {"type": "string"}}}
+        return {route.produces.split(";")[0]: {"schema": {"type": "string"}}}
+    if schema_name == "html":
+        return {"text/html": {"schema": {"type": "string"}}}
     if schema_name == "binary":
         return {"application/octet-stream": {"schema": {"type": "string",
                                                         "contentMediaType":
                                                             "application/octet-stream"}}}
     if schema_name == "object":
         return {"application/json": {"schema": {"type": "object"}}}
-    return {"application/json": {"schema": _ref(schema_name)}}
+    out = {"application/json": {"schema": _ref(schema_name)}}
+    if route.html is not None and status == 200:  # a page for clients that accept text/html
+        out["text/html"] = {"schema": {"type": "string"}}
+    return out
 
 
 @functools.cache

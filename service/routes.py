@@ -12,7 +12,7 @@ import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from service import api
+from service import api, pages
 
 
 @dataclass(frozen=True)
@@ -70,6 +70,16 @@ ERR = {400: "Error", 404: "Error", 405: "Error", 422: "Error"}
 WRITE_ERR = {**ERR, 401: "Error", 409: "Error", 411: "Error", 413: "Error", 415: "Error"}
 
 ROUTES: tuple[Route, ...] = (
+    Route("GET", "/", pages.index, "the sweeps page (HTML), newest first",
+          produces="text/html", responses={200: "html"}),
+    Route("GET", "/sweeps/{id}/report", pages.sweep_report,
+          "a sweep's report page (HTML): tables, plots, runs; live while it runs",
+          produces="text/html", responses={200: "html", **ERR}),
+    *(Route("GET", f"/sweeps/{{id}}/report.{fmt}", pages.export(fmt),
+            f"the sweep's report tables as {fmt}", produces=ctype,
+            responses={200: "object" if fmt == "json" else "text", **ERR})
+      for fmt, ctype in (("csv", "text/csv"), ("md", "text/markdown"),
+                         ("tex", "application/x-tex"), ("json", "application/json"))),
     Route("GET", "/healthz", api.healthz, "liveness, workers and schema version",
           responses={200: "Health"}),
     Route("GET", "/metrics", api.metrics, "Prometheus metrics (text exposition format)",
@@ -90,8 +100,9 @@ ROUTES: tuple[Route, ...] = (
           responses={200: "Sweep", **WRITE_ERR}),
     Route("GET", "/sweeps/{id}/runs", api.list_runs, "a sweep's runs, paginated",
           query=(STATUS_Q, LIMIT_Q, CURSOR_Q), responses={200: "RunList", **ERR}),
-    Route("GET", "/runs/{id}", api.get_run, "a run: spec, status, attempts, progress, metrics",
-          responses={200: "Run", **ERR}),
+    Route("GET", "/runs/{id}", api.get_run, "a run: spec, status, attempts, progress, metrics "
+          "(an HTML page when the client prefers text/html)",
+          responses={200: "Run", **ERR}, html=pages.run_page),
     Route("GET", "/runs/{id}/log", api.get_log, "the run's log.txt", produces="text/plain",
           responses={200: "text", **ERR}),
     Route("GET", "/runs/{id}/events", api.list_events, "the run's progress events",

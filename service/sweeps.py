@@ -28,10 +28,14 @@ MAX_AXIS_VALUES = 1000
 class ReportHints(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
-    rows: list[str] = Field(default_factory=list, max_length=8)
-    columns: list[str] = Field(default_factory=list, max_length=8)
-    series: list[str] = Field(default_factory=list, max_length=8)
+    """How the report lays the sweep out (:mod:`reports`): an axis or a list of axes each."""
+
+    rows: str | list[str] = Field(default_factory=list, max_length=8)
+    columns: str | list[str] = Field(default_factory=list, max_length=8)
+    series: str | list[str] = Field(default_factory=list, max_length=8)
     metric: str | None = Field(None, max_length=100)
+    x: str | None = Field(None, max_length=100)
+    paper: str | None = Field(None, max_length=100)
 
 
 class SweepSpec(BaseModel):
@@ -106,11 +110,17 @@ def validate(body: Any) -> SweepSpec:
         if not 0 <= seed <= 2**31 - 1:
             details.append({"path": f"seeds[{i}]", "message": f"a seed is in [0, 2**31 - 1], "
                                                               f"got {seed}"})
-    for part in ("rows", "columns", "series"):
-        for i, axis in enumerate(getattr(spec.report, part)):
+    for part in ("rows", "columns", "series", "x"):
+        axes = getattr(spec.report, part)
+        for i, axis in enumerate([axes] if isinstance(axes, str) else axes or []):
             if axis not in FIELDS:
-                details.append({"path": f"report.{part}[{i}]",
-                                "message": f"not a RunSpec field: {axis!r}"})
+                path = f"report.{part}" if isinstance(axes, str) else f"report.{part}[{i}]"
+                details.append({"path": path, "message": f"not a RunSpec field: {axis!r}"})
+    from reports.paper import PAPER_TABLES
+
+    if spec.report.paper is not None and spec.report.paper not in PAPER_TABLES:
+        details.append({"path": "report.paper", "message": "not a paper table; one of "
+                                                           + ", ".join(PAPER_TABLES)})
     if details:
         raise ApiError(422, "invalid_sweep", "the SweepSpec is invalid", details)
     return spec

@@ -33,7 +33,7 @@ def _folder(path, spec, k, n, png=None, finished=True):
 
 @pytest.fixture
 def sweep_dir(tmp_path):
-    from conftest import make_row, outcomes
+    from report_rows import make_row, outcomes
 
     from reports.plots import bar_plot, png_bytes
     from reports.tables import layout

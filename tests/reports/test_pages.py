@@ -4,7 +4,7 @@ still running, and reference nothing outside (no http(s) in src/href)."""
 import re
 from html.parser import HTMLParser
 
-from conftest import make_row
+from report_rows import make_row
 
 from reports import pages
 from reports.build import build_report, export
@@ -111,7 +111,7 @@ def test_exports(drift_rows):
 
 
 def test_paper_check_verdicts():
-    from conftest import outcomes
+    from report_rows import outcomes
 
     from reports.paper import paper_check
 

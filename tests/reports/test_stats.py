@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import make_row, outcomes
+from report_rows import make_row, outcomes
 
 from reports.stats import aggregate, compare, fmt
 

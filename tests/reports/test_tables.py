@@ -7,7 +7,7 @@ import shutil
 import subprocess
 
 import pytest
-from conftest import make_row, outcomes
+from report_rows import make_row, outcomes
 
 from reports import tables as T
 
