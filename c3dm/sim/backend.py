@@ -2,7 +2,8 @@
 
 A backend builds a :class:`~c3dm.sim.scene.Scene` plus a floating end effector, steps physics,
 reports body poses, drives the effector towards a target pose each step, welds a body to the
-effector (suction) and renders the top-down camera. Everything above it (motion primitives,
+effector (suction), servoes the fingers of the parallel-jaw gripper (force-limited, no weld) and
+renders the top-down camera. Everything above it (motion primitives,
 tasks, envs) is simulator-neutral. Poses are ``(position (3,), quaternion (w, x, y, z))`` of the
 body's *origin* (not its centre of mass).
 """
@@ -111,6 +112,25 @@ class Backend(ABC):
 
     def close(self) -> None:  # noqa: B027 - optional hook
         pass
+
+    # ---- parallel-jaw gripper (effector tag "gripper"; see c3dm.sim.gripper) -----------------
+    def set_jaw(self, q: float) -> None:
+        """Servo target of both fingers: distance (m) from the tool point to each inner face."""
+        raise NotImplementedError(f"{self.name}: the loaded effector has no jaw")
+
+    def jaw(self) -> np.ndarray:
+        """Current finger joint values (2,): finger 0 (+y), finger 1 (-y), metres."""
+        raise NotImplementedError(f"{self.name}: the loaded effector has no jaw")
+
+    def finger_contacts(self) -> tuple[set[str], set[str]]:
+        """Scene bodies touching finger 0 and finger 1 now."""
+        raise NotImplementedError(f"{self.name}: the loaded effector has no jaw")
+
+    def held(self) -> str | None:
+        """The dynamic body both fingers touch (a friction grasp), if any."""
+        a, b = self.finger_contacts()
+        both = sorted(n for n in a & b if not self.scene.body(n).fixed)
+        return both[0] if both else None
 
     # ---- suction: attach only on contact, drop on release ------------------------------------
     def attach(self) -> str | None:

@@ -11,7 +11,8 @@ import json
 import os
 import sys
 
-TASK_NAMES = ("place-red-in-green", "sweeping-piles")
+TASK_NAMES = ("place-red-in-green", "sweeping-piles", "kitting-part")
+DISTRACTOR_TASKS = ("place-red-in-green", "kitting-part")  # tasks with a distractors option
 BACKEND_NAMES = ("pybullet", "mujoco")
 
 
@@ -52,8 +53,8 @@ def _env_options(args) -> dict:
             )
         opts["observation"] = args.observation
     if args.distractors is not None:
-        if args.task != "place-red-in-green":
-            raise _usage("--distractors applies only to place-red-in-green")
+        if args.task not in DISTRACTOR_TASKS:
+            raise _usage(f"--distractors applies only to {', '.join(DISTRACTOR_TASKS)}")
         if args.distractors not in DISTRACTOR_SETS:
             raise _usage(
                 f"unknown distractor set {args.distractors!r}; valid distractor sets: "
@@ -98,7 +99,8 @@ def _add_common(p: argparse.ArgumentParser, episodes: bool = True) -> None:
         "--distractors",
         default=None,
         metavar="SET",
-        help="place-red-in-green only: seen (default), unseen, mix or none",
+        help="tasks with distractors (all but sweeping-piles): seen (default), unseen, mix or "
+        "none",
     )
     p.add_argument(
         "--observation", default=None, metavar="OBS", help="rgb (default) or depth (height map)"
@@ -208,7 +210,7 @@ def register(commands, bench) -> None:
         "check",
         help="run the oracle for N seeded episodes: success rate and mean reward",
         description="Run the oracle on seeds S..S+N-1 and print its success rate and mean "
-        "reward (place-red-in-green: 1 on success; sweeping-piles: final fraction "
+        "reward (pick-and-place tasks: 1 on success; sweeping-piles: final fraction "
         "of cubes in the zone).",
     )
     _add_common(check)

@@ -5,8 +5,10 @@ cup's rim, the spatula blade's bottom edge); its ``tag`` names the tool. Primiti
 linear interpolation between waypoints (paper appendix: a hover pose offset along +z above each
 pick and place pose, reached before and after it), one physics step per increment.
 
-A parallel-jaw gripper would be one more effector body here (fingers as parts, jaw joints in the
-backends) and one more primitive; tasks pick their effector by name, so nothing else changes.
+The parallel-jaw gripper (``c3dm.sim.gripper``) is the palm body here plus two force-servoed
+fingers the backends add; its primitive ``grasp_place`` approaches and retreats along the
+gripper's own z axis (hover poses ``cfg.hover`` along it), so grasps and placements can be
+tilted (any 6-DoF pose), and it carries parts over at ``cfg.carry_z``.
 """
 
 from __future__ import annotations
@@ -17,10 +19,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from c3dm.sim.backend import Backend
-from c3dm.sim.geometry import pose_from_action, slerp
+from c3dm.sim.geometry import pose_from_action, rotate, slerp
+from c3dm.sim.gripper import CLOSED, gripper_body
 from c3dm.sim.scene import COLORS, Body, Part
 
-EFFECTORS = ("suction", "spatula")
+EFFECTORS = ("suction", "spatula", "gripper")
 
 
 @dataclass(frozen=True)
@@ -31,9 +34,14 @@ class MotionConfig:
     probe: float = 0.03  # how far below the pick pose suction keeps looking for contact
     park_z: float = 0.25  # parked above the camera's clipping height (0.2 m): unseen
     park: tuple[float, float, float] = (0.5, 0.0, 0.25)  # where the effector starts
+    jaw_open: float = 0.02  # gripper: open finger position (m from the tool point; task sets it)
+    grip_time: float = 0.3  # gripper: seconds the fingers get to close / open
+    carry_z: float = 0.2  # gripper: height of the tool point while carrying between poses
 
 
 def make_effector(kind: str, park=(0.5, 0.0, 0.25)) -> Body:
+    if kind == "gripper":
+        return gripper_body(park)
     if kind == "suction":
         parts = (
             Part("cylinder", (0.009, 0.01), (0.0, 0.0, 0.01)),
@@ -57,14 +65,20 @@ def _hover(pos: np.ndarray, cfg: MotionConfig) -> np.ndarray:
     return pos + np.array([0.0, 0.0, cfg.hover])
 
 
-def move_linear(sim: Backend, start, end, speed: float, stop_on_contact: bool = False) -> bool:
+def move_linear(
+    sim: Backend, start, end, speed: float, stop_on_contact: bool = False, smooth: bool = False
+) -> bool:
     """Interpolate the effector from pose ``start`` to ``end`` (pos, quat), one step each
-    increment. Returns True if it stopped early on contact."""
+    increment (``smooth``: smoothstep timing, zero speed at both ends, so a friction grasp is
+    not jerked). Returns True if it stopped early on contact."""
     (p0, q0), (p1, q1) = start, end
     dist = float(np.linalg.norm(np.asarray(p1) - np.asarray(p0)))
-    n = max(1, math.ceil(dist / (speed * sim.dt)))
+    turn = 2 * math.acos(min(1.0, abs(float(np.dot(q0, q1))))) * 0.05  # 1 rad ~ 5 cm of travel
+    n = max(1, math.ceil((dist + turn * smooth) / (speed * sim.dt)))
     for i in range(1, n + 1):
         t = i / n
+        if smooth:
+            t = t * t * (3 - 2 * t)
         sim.set_effector_target(p0 + t * (np.asarray(p1) - p0), slerp(q0, q1, t))
         sim.step(1)
         if stop_on_contact and sim.effector_contacts():
@@ -75,13 +89,14 @@ def move_linear(sim: Backend, start, end, speed: float, stop_on_contact: bool = 
 class Mover:
     """Tracks the commanded effector pose so consecutive moves chain without jumps."""
 
-    def __init__(self, sim: Backend, cfg: MotionConfig) -> None:
-        self.sim, self.cfg = sim, cfg
+    def __init__(self, sim: Backend, cfg: MotionConfig, smooth: bool = False) -> None:
+        self.sim, self.cfg, self.smooth = sim, cfg, smooth
         self.pose = sim.target
 
     def to(self, pos, quat, speed: float | None = None, stop_on_contact: bool = False) -> bool:
         target = (np.asarray(pos, float), np.asarray(quat, float))
-        hit = move_linear(self.sim, self.pose, target, speed or self.cfg.speed, stop_on_contact)
+        speed = speed or self.cfg.speed
+        hit = move_linear(self.sim, self.pose, target, speed, stop_on_contact, self.smooth)
         if hit:  # stay where contact happened
             target = (self.sim.pose("effector")[0], target[1])
         self.pose = target
@@ -130,4 +145,43 @@ def push(sim: Backend, action: np.ndarray, cfg: MotionConfig) -> dict:
     return {}
 
 
-PRIMITIVES = {"pick_place": pick_place, "push": push}
+def grasp_place(sim: Backend, action: np.ndarray, cfg: MotionConfig) -> dict:
+    """Parallel-jaw grasp at pose ``action[:6]``, place at ``action[6:]`` (tool-point poses).
+
+    Path: over the pick hover at ``carry_z``, down to the hover (``cfg.hover`` along the grasp's
+    approach axis, gripper +z), in to the grasp (stopping at first contact, a guarded move),
+    close (force-clamped), back out to the hover, up to ``carry_z``, over and down to the place
+    hover, in to the place pose, open, back out, park.
+    """
+    pick_pos, pick_q = pose_from_action(action[:6])
+    place_pos, place_q = pose_from_action(action[6:])
+    hover_pick = pick_pos + cfg.hover * rotate(pick_q, (0.0, 0.0, 1.0))
+    hover_place = place_pos + cfg.hover * rotate(place_q, (0.0, 0.0, 1.0))
+    grip_steps = max(1, int(cfg.grip_time / sim.dt))
+
+    def above(p):
+        return np.array([p[0], p[1], max(cfg.carry_z, p[2])])
+
+    mv = Mover(sim, cfg, smooth=True)
+    sim.set_jaw(cfg.jaw_open)
+    mv.to(above(hover_pick), pick_q)
+    mv.to(hover_pick, pick_q)
+    hit = mv.to(pick_pos, pick_q, cfg.approach_speed, stop_on_contact=True)
+    sim.step(grip_steps // 3)  # let the driven palm catch up with its target
+    sim.set_jaw(CLOSED)
+    sim.step(grip_steps)
+    grasped = sim.held()
+    mv.to(hover_pick, pick_q, cfg.approach_speed)
+    mv.to(above(hover_pick), pick_q)
+    mv.to(above(hover_place), place_q)
+    mv.to(hover_place, place_q)
+    mv.to(place_pos, place_q, cfg.approach_speed)
+    sim.step(grip_steps // 3)
+    sim.set_jaw(cfg.jaw_open)
+    sim.step(grip_steps)
+    mv.to(hover_place, place_q, cfg.approach_speed)
+    mv.park()
+    return {"grasped": grasped, "contact": hit}
+
+
+PRIMITIVES = {"pick_place": pick_place, "push": push, "grasp_place": grasp_place}

@@ -11,6 +11,8 @@ units (``c3dm.frames`` layout); periodic yaw dims are wrapped, the rest clipped 
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import cv2
 import gymnasium as gym
 import numpy as np
@@ -25,6 +27,7 @@ OBSERVATIONS = ("rgb", "depth")
 ENV_IDS = {
     "place-red-in-green": "c3dm/PlaceRedInGreen-v0",
     "sweeping-piles": "c3dm/SweepingPiles-v0",
+    "kitting-part": "c3dm/KittingPart-v0",
 }
 MAX_HEIGHT = 1.0
 
@@ -64,7 +67,7 @@ class SimEnv(gym.Env):
         self.camera = Camera(self.task.workspace, int(image_size), int(hr_factor))
         self.frame = self.camera.frame
         self.space = self.task.space
-        self.motion = motion or MotionConfig()
+        self.motion = replace(motion or MotionConfig(), jaw_open=self.task.jaw_open)
         self.sim = make_backend(backend, self.camera)
         s, hs = self.camera.size, self.camera.hr_size
         img = (
@@ -105,9 +108,9 @@ class SimEnv(gym.Env):
             raise ValueError(f"action must be 12 finite numbers, got shape {np.shape(action)}")
         a = self.clip_action(a)
         result = PRIMITIVES[self.task.primitive](self.sim, a, self.motion)
-        self.sim.settle(0.8)
+        self.sim.settle(self.task.settle_time)
         score = self.task.score(self.sim)
-        reward = score if self.task.primitive == "pick_place" else score - self.last_score
+        reward = score - self.last_score if self.task.primitive == "push" else score
         self.last_score, self.steps = score, self.steps + 1
         terminated = bool(self.task.done(score))
         truncated = bool(not terminated and self.steps >= self.max_steps)
@@ -172,12 +175,13 @@ def _factory(task: str):
 
 PlaceRedInGreenEnv = _factory("place-red-in-green")
 SweepingPilesEnv = _factory("sweeping-piles")
+KittingPartEnv = _factory("kitting-part")
 
 
 def register_envs() -> None:
     for task, env_id in ENV_IDS.items():
         if env_id not in gym.registry:
-            entry = "PlaceRedInGreenEnv" if task == "place-red-in-green" else "SweepingPilesEnv"
+            entry = "".join(w.capitalize() for w in task.split("-")) + "Env"
             gym.register(env_id, entry_point=f"c3dm.sim.env:{entry}")
 
 

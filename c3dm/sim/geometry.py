@@ -53,6 +53,22 @@ def quat_to_matrix(q) -> np.ndarray:
     )
 
 
+def matrix_to_quat(m) -> np.ndarray:
+    """Rotation matrix (3, 3) -> unit quaternion (w, x, y, z) with w >= 0."""
+    m = np.asarray(m, float)
+    w = math.sqrt(max(0.0, 1.0 + m[0, 0] + m[1, 1] + m[2, 2])) / 2
+    x = math.copysign(math.sqrt(max(0.0, 1.0 + m[0, 0] - m[1, 1] - m[2, 2])) / 2, m[2, 1] - m[1, 2])
+    y = math.copysign(math.sqrt(max(0.0, 1.0 - m[0, 0] + m[1, 1] - m[2, 2])) / 2, m[0, 2] - m[2, 0])
+    z = math.copysign(math.sqrt(max(0.0, 1.0 - m[0, 0] - m[1, 1] + m[2, 2])) / 2, m[1, 0] - m[0, 1])
+    q = np.array([w, x, y, z])
+    return q / np.linalg.norm(q)
+
+
+def tilt_of(q) -> float:
+    """Angle (rad) between a body's z axis and world z."""
+    return math.acos(max(-1.0, min(1.0, float(quat_to_matrix(q)[2, 2]))))
+
+
 def quat_to_euler_zxy(q) -> tuple[float, float, float]:
     """Inverse of :func:`euler_zxy_to_quat`: ``(rz, rx, ry)``."""
     m = quat_to_matrix(q)

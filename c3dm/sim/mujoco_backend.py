@@ -18,6 +18,7 @@ import numpy as np
 from c3dm.sim.backend import Backend, part_volumes
 from c3dm.sim.camera import mujoco_camera_xml, mujoco_height
 from c3dm.sim.geometry import quat_conj, quat_mul, rotate
+from c3dm.sim.gripper import GRIPPER
 from c3dm.sim.scene import Body, Scene
 
 _BITS = {"table": (2, 1), "object": (1, 3), "effector": (4, 1), "visual": (0, 0)}
@@ -39,6 +40,44 @@ def _geoms(body: Body, role: str) -> str:
             f'0.0001" contype="{contype}" conaffinity="{conaff}"{mass}/>'
         )
     return "".join(out)
+
+
+def _gripper_xml(effector: Body) -> tuple[str, str, str]:
+    """(bodies, equality, actuators) for the gripper: a mocap target welded to a dynamic palm
+    (gravity compensated) whose two fingers slide on force-clamped position servos, coupled to
+    move symmetrically (as a real jaw's linkage does). The weld drives the palm; the part is
+    held only by finger contact friction."""
+    g = GRIPPER
+    c, a = _BITS["effector"]
+    fingers = []
+    for side in (0, 1):
+        centre, half = g.finger_box(side)
+        axis = "0 1 0" if side == 0 else "0 -1 0"
+        fingers.append(
+            f'<body name="finger_{side}" gravcomp="1"><joint name="jaw_{side}" type="slide" '
+            f'axis="{axis}" range="-0.012 {g.max_opening}" damping="150" armature="0.01"/>'
+            f'<geom type="box" size="{_f(half)}" pos="{_f(centre)}" rgba="{_f(effector.rgba)}" '
+            f'friction="{g.friction} 0.01 0.0001" condim="4" mass="{g.finger_mass}" priority="1" '
+            f'solref="0.004 1" solimp="0.95 0.99 0.001" '
+            f'contype="{c}" conaffinity="{a}"/></body>'
+        )
+    pose = f'pos="{_f(effector.pos)}" quat="{_f(effector.quat)}"'
+    bodies = (
+        f'<body name="effector_target" mocap="true" {pose}/>'
+        f'<body name="effector" {pose} gravcomp="1"><freejoint/>'
+        f'{_geoms(effector, "effector")}{"".join(fingers)}</body>'
+    )
+    eq = (
+        '<weld body1="effector_target" body2="effector" relpose="0 0 0 1 0 0 0" '
+        'solref="0.004 1"/><joint joint1="jaw_0" joint2="jaw_1" polycoef="0 1 0 0 0" '
+        'solref="0.004 1"/>'
+    )
+    act = "".join(
+        f'<position name="servo_{s}" joint="jaw_{s}" kp="{g.kp}" forcerange="{-g.force} '
+        f'{g.force}" ctrlrange="-0.012 {g.max_opening}"/>'
+        for s in (0, 1)
+    )
+    return bodies, eq, act
 
 
 class MujocoBackend(Backend):
@@ -74,6 +113,10 @@ class MujocoBackend(Backend):
             f'<body name="effector" mocap="true" pos="{_f(effector.pos)}" '
             f'quat="{_f(effector.quat)}">{_geoms(effector, "effector")}</body>'
         )
+        actuators = ""
+        if effector.tag == "gripper":
+            ee, weld, actuators = _gripper_xml(effector)
+            welds.append(weld)
         return f"""<mujoco model="c3dm">
 <compiler angle="radian" autolimits="true"/>
 <option timestep="{self.dt}" integrator="implicitfast" cone="elliptic" impratio="2"/>
@@ -84,7 +127,7 @@ class MujocoBackend(Backend):
  diffuse="0.35 0.35 0.35" specular="0 0 0"/></visual>
 <worldbody><light pos="0.5 0.3 2" dir="-0.1 -0.15 -1" castshadow="false" diffuse="0.3 0.3 0.3"/>
 {mujoco_camera_xml(self.camera)}{"".join(bodies)}{ee}</worldbody>
-<equality>{"".join(welds)}</equality></mujoco>"""
+<equality>{"".join(welds)}</equality><actuator>{actuators}</actuator></mujoco>"""
 
     def load(self, scene: Scene, effector: Body) -> None:
         self.scene, self.attached = scene, None
@@ -98,7 +141,15 @@ class MujocoBackend(Backend):
         self._ee = self._bid["effector"]
         self._free = {b.name: m.body_jntadr[self._bid[b.name]] for b in scene.bodies if not b.fixed}
         self._dynamic = np.array([self._bid[n] for n in self._free], int)
-        self._eq = {m.eq(i).name[len("attach_") :]: i for i in range(m.neq)}
+        self._eq = {
+            m.eq(i).name[len("attach_") :]: i for i in range(m.neq) if m.eq(i).name
+        }
+        self._gripper = effector.tag == "gripper"
+        ee_names = ("effector", "finger_0", "finger_1") if self._gripper else ("effector",)
+        self._ee_bodies = {self._bid[n] for n in ee_names}
+        self._fingers = [self._bid[n] for n in ee_names[1:]]
+        if self._gripper:
+            self._jaw_q = [m.jnt_qposadr[m.joint(f"jaw_{s}").id] for s in (0, 1)]
         self.set_effector_target(effector.pos, effector.quat)
         mujoco.mj_forward(m, self.data)
 
@@ -121,14 +172,32 @@ class MujocoBackend(Backend):
         self.data.mocap_pos[0] = pos
         self.data.mocap_quat[0] = quat
 
-    def effector_contacts(self) -> set[str]:
+    def _touching(self, mine: set[int]) -> set[str]:
         m, d = self.model, self.data
         out = set()
         for c in d.contact[: d.ncon]:
             b1, b2 = m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]
-            if self._ee in (b1, b2) and c.dist <= 1e-3:
-                out.add(m.body(b2 if b1 == self._ee else b1).name)
+            if c.dist <= 1e-3 and (b1 in mine) != (b2 in mine):
+                out.add(m.body(b2 if b1 in mine else b1).name)
         return out
+
+    def effector_contacts(self) -> set[str]:
+        return self._touching(self._ee_bodies)
+
+    def set_jaw(self, q: float) -> None:
+        if not self._gripper:
+            super().set_jaw(q)
+        self.data.ctrl[:2] = q
+
+    def jaw(self) -> np.ndarray:
+        if not self._gripper:
+            super().jaw()
+        return self.data.qpos[self._jaw_q].copy()
+
+    def finger_contacts(self) -> tuple[set[str], set[str]]:
+        if not self._gripper:
+            super().finger_contacts()
+        return self._touching({self._fingers[0]}), self._touching({self._fingers[1]})
 
     def _weld(self, name: str) -> None:
         i = self._eq[name]

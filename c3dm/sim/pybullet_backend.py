@@ -3,7 +3,10 @@
 The floating effector is a dynamic body held by a fixed constraint to the world whose pivot is
 moved each step (the standard way to drive a floating body in pybullet); suction is a second
 fixed constraint between the effector and the touched body, created at contact and removed on
-release. pybullet quaternions are ``(x, y, z, w)``; conversions happen only in this module.
+release. The parallel-jaw gripper is a multibody (palm base, two prismatic finger links) whose
+joint motors are force-clamped position servos (a gear constraint keeps the jaw symmetric);
+it holds parts by contact friction only. pybullet quaternions are ``(x, y, z, w)``;
+conversions happen only in this module.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from pybullet_utils.bullet_client import BulletClient
 from c3dm.sim.backend import Backend, centre_of_mass
 from c3dm.sim.camera import pybullet_height, pybullet_matrices
 from c3dm.sim.geometry import rotate
+from c3dm.sim.gripper import GRIPPER
 from c3dm.sim.scene import Body, Scene
 
 _KIND = {
@@ -110,6 +114,53 @@ class PybulletBackend(Backend):
         self.ids[body.name], self.com[body.name], self.names[bid] = bid, com, body.name
         return bid
 
+    def _add_gripper(self, body: Body) -> int:
+        """Palm as the base, two fingers as prismatic links (servoed with a force clamp)."""
+        c, g = self.client, GRIPPER
+        col, vis = self._shapes(body, np.zeros(3), {})
+        fcol, fvis = [], []
+        for side in (0, 1):
+            centre, half = g.finger_box(side)
+            fcol.append(
+                c.createCollisionShape(p.GEOM_BOX, halfExtents=half, collisionFramePosition=centre)
+            )
+            fvis.append(
+                c.createVisualShape(
+                    p.GEOM_BOX, halfExtents=half, visualFramePosition=centre, rgbaColor=body.rgba
+                )
+            )
+        zero, ident = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]
+        bid = c.createMultiBody(
+            body.mass,
+            col,
+            vis,
+            list(body.pos),
+            _xyzw(body.quat),
+            linkMasses=[g.finger_mass] * 2,
+            linkCollisionShapeIndices=fcol,
+            linkVisualShapeIndices=fvis,
+            linkPositions=[zero, zero],
+            linkOrientations=[ident, ident],
+            linkInertialFramePositions=[zero, zero],
+            linkInertialFrameOrientations=[ident, ident],
+            linkParentIndices=[0, 0],
+            linkJointTypes=[p.JOINT_PRISMATIC] * 2,
+            linkJointAxis=[[0, 1, 0], [0, -1, 0]],
+        )
+        c.changeVisualShape(bid, -1, rgbaColor=list(body.rgba))
+        for link in (-1, 0, 1):
+            c.changeDynamics(
+                bid, link, lateralFriction=g.friction, spinningFriction=0.002
+            )
+        for link in (0, 1):
+            c.changeDynamics(bid, link, jointLowerLimit=-0.012, jointUpperLimit=g.max_opening)
+        gear = c.createConstraint(bid, 0, bid, 1, p.JOINT_GEAR, [0, 1, 0], [0, 0, 0], [0, 0, 0])
+        c.changeConstraint(gear, gearRatio=-1, erp=0.2, maxForce=200)  # symmetric jaw linkage
+        self.ids[body.name], self.com[body.name], self.names[bid] = bid, np.zeros(3), body.name
+        self._gripper = True
+        self.set_jaw(0.0)
+        return bid
+
     def load(self, scene: Scene, effector: Body) -> None:
         c = self.client
         c.resetSimulation()
@@ -120,12 +171,17 @@ class PybulletBackend(Backend):
         self.scene, self.attached, self._suction = scene, None, None
         self.ids, self.com, self.names = {}, {}, {}
         cache: dict = {}
+        self._gripper = False
         for body in scene.bodies:
             self._add(body, cache)
-        ee = self._add(effector, cache)
+        if effector.tag == "gripper":
+            ee = self._add_gripper(effector)
+        else:
+            ee = self._add(effector, cache)
         del self.names[ee]
         for name in scene.names("table"):
-            c.setCollisionFilterPair(ee, self.ids[name], -1, -1, 0)
+            for link in (-1, 0, 1) if self._gripper else (-1,):
+                c.setCollisionFilterPair(ee, self.ids[name], link, -1, 0)
         start = c.getBasePositionAndOrientation(ee)
         self._drive = c.createConstraint(
             ee, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0], list(-self.com["effector"]), start[0]
@@ -156,6 +212,39 @@ class PybulletBackend(Backend):
         return {
             self.names[pt[2]] for pt in pts if pt[2] in self.names and pt[8] <= CONTACT_TOLERANCE
         }
+
+    def set_jaw(self, q: float) -> None:
+        if not self._gripper:
+            super().set_jaw(q)
+        g = GRIPPER
+        for link in (0, 1):
+            self.client.setJointMotorControl2(
+                self.ids["effector"],
+                link,
+                p.POSITION_CONTROL,
+                targetPosition=float(q),
+                force=g.force,
+                positionGain=0.3,
+                velocityGain=1.0,
+                maxVelocity=0.25,
+            )
+
+    def jaw(self) -> np.ndarray:
+        if not self._gripper:
+            super().jaw()
+        states = self.client.getJointStates(self.ids["effector"], [0, 1])
+        return np.array([st[0] for st in states])
+
+    def finger_contacts(self) -> tuple[set[str], set[str]]:
+        if not self._gripper:
+            super().finger_contacts()
+        out = []
+        for link in (0, 1):
+            pts = self.client.getContactPoints(bodyA=self.ids["effector"], linkIndexA=link)
+            out.append(
+                {self.names[pt[2]] for pt in pts if pt[2] in self.names and pt[8] <= 1e-3}
+            )
+        return out[0], out[1]
 
     def _weld(self, name: str) -> None:
         c = self.client

@@ -42,6 +42,9 @@ COLORS: dict[str, tuple[float, float, float, float]] = {
     "table": (0.30, 0.30, 0.32, 1.0),
     "zone": (0.95, 0.95, 0.95, 1.0),
     "effector": (0.75, 0.75, 0.78, 1.0),
+    "steel": (0.70, 0.72, 0.76, 1.0),  # the truck-like parts (kitting, assembly)
+    "kit": (0.20, 0.42, 0.50, 1.0),  # fixtures: kit, hanger, stand
+    "cup": (0.92, 0.88, 0.30, 1.0),
 }
 SEEN_COLORS = ("orange", "pink", "yellow-green", "blue", "yellow", "purple", "brown", "gray")
 UNSEEN_COLORS = ("white", "navy", "olive", "violet", "beige", "charcoal")

@@ -14,6 +14,7 @@ from c3dm.sim.scene import Scene, Workspace
 TASKS = {
     "place-red-in-green": "c3dm.sim.tasks.place_red_in_green:PlaceRedInGreen",
     "sweeping-piles": "c3dm.sim.tasks.sweeping_piles:SweepingPiles",
+    "kitting-part": "c3dm.sim.tasks.kitting_part:KittingPart",
 }
 
 
@@ -36,8 +37,9 @@ def check_choice(what: str, value, valid) -> None:
 class Task(ABC):
     """One task. Subclasses set the class attributes and implement the four methods.
 
-    * ``primitive``: ``"pick_place"`` or ``"push"`` (see ``c3dm.sim.effectors.PRIMITIVES``)
-    * ``effector``: ``"suction"`` or ``"spatula"``
+    * ``primitive``: ``"pick_place"``, ``"push"`` or ``"grasp_place"`` (see
+      ``c3dm.sim.effectors.PRIMITIVES``)
+    * ``effector``: ``"suction"``, ``"spatula"`` or ``"gripper"``
     * ``max_steps``: actions per episode
     * ``space``: the 12-D :class:`ActionSpace`; its x/y bounds equal the workspace
     """
@@ -47,6 +49,8 @@ class Task(ABC):
     effector: str = "suction"
     max_steps: int = 1
     workspace: Workspace = Workspace()
+    jaw_open: float = 0.02  # gripper tasks: open finger position (m)
+    settle_time: float = 0.8  # seconds the scene may settle after each action
 
     def __init__(self) -> None:
         self.scene: Scene | None = None
