@@ -11,8 +11,8 @@ import json
 import os
 import sys
 
-TASK_NAMES = ("place-red-in-green", "sweeping-piles", "kitting-part")
-DISTRACTOR_TASKS = ("place-red-in-green", "kitting-part")  # tasks with a distractors option
+TASK_NAMES = ("place-red-in-green", "sweeping-piles", "kitting-part", "two-part-assembly")
+DISTRACTOR_TASKS = ("place-red-in-green", "kitting-part", "two-part-assembly")
 BACKEND_NAMES = ("pybullet", "mujoco")
 
 

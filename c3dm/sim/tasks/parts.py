@@ -138,7 +138,7 @@ BAR = (0.035, 0.007, 0.006)  # the hanger part's bar, half extents
 STAND_TOP = 0.026  # the stand's height: the bar rests on it, the pin hangs in its hole
 HOLE_HALF = 0.0065  # the base part's square hole: 13 mm (pin 10 mm)
 BOSS_TOP = 0.03  # top of the base part's boss, around the hole
-ASSEMBLY_GRASP = (0.0, 0.0, 2 * PIN_HALF + 2 * BAR[2] - 0.002)  # bar centre, pin-part frame
+ASSEMBLY_GRASP = (0.0, 0.0, 2 * PIN_HALF + 0.0125)  # fingertips 0.5 mm over the bar bottom
 
 
 def pin_part_parts() -> tuple[Part, ...]:
