@@ -11,8 +11,14 @@ import json
 import os
 import sys
 
-TASK_NAMES = ("place-red-in-green", "sweeping-piles", "kitting-part", "two-part-assembly")
-DISTRACTOR_TASKS = ("place-red-in-green", "kitting-part", "two-part-assembly")
+TASK_NAMES = (
+    "place-red-in-green",
+    "sweeping-piles",
+    "kitting-part",
+    "hang-cup",
+    "two-part-assembly",
+)
+DISTRACTOR_TASKS = ("place-red-in-green", "kitting-part", "hang-cup", "two-part-assembly")
 BACKEND_NAMES = ("pybullet", "mujoco")
 
 

@@ -36,7 +36,7 @@ class MotionConfig:
     park: tuple[float, float, float] = (0.5, 0.0, 0.25)  # where the effector starts
     jaw_open: float = 0.02  # gripper: open finger position (m from the tool point; task sets it)
     grip_time: float = 0.3  # gripper: seconds the fingers get to close / open
-    carry_z: float = 0.2  # gripper: height of the tool point while carrying between poses
+    carry_z: float = 0.25  # gripper: height of the tool point while carrying between poses
 
 
 def make_effector(kind: str, park=(0.5, 0.0, 0.25)) -> Body:
@@ -73,7 +73,7 @@ def move_linear(
     not jerked). Returns True if it stopped early on contact."""
     (p0, q0), (p1, q1) = start, end
     dist = float(np.linalg.norm(np.asarray(p1) - np.asarray(p0)))
-    turn = 2 * math.acos(min(1.0, abs(float(np.dot(q0, q1))))) * 0.05  # 1 rad ~ 5 cm of travel
+    turn = 2 * math.acos(min(1.0, abs(float(np.dot(q0, q1))))) * 0.2  # 1 rad ~ 20 cm of travel
     n = max(1, math.ceil((dist + turn * smooth) / (speed * sim.dt)))
     for i in range(1, n + 1):
         t = i / n
@@ -150,8 +150,9 @@ def grasp_place(sim: Backend, action: np.ndarray, cfg: MotionConfig) -> dict:
 
     Path: over the pick hover at ``carry_z``, down to the hover (``cfg.hover`` along the grasp's
     approach axis, gripper +z), in to the grasp (stopping at first contact, a guarded move),
-    close (force-clamped), back out to the hover, up to ``carry_z``, over and down to the place
-    hover, in to the place pose, open, back out, park.
+    close (force-clamped), lift straight up to ``carry_z`` (slowly for the first half hover),
+    over and down to the place hover, in to the place pose along its approach axis, open, back
+    out to the place hover, park.
     """
     pick_pos, pick_q = pose_from_action(action[:6])
     place_pos, place_q = pose_from_action(action[6:])
@@ -171,8 +172,8 @@ def grasp_place(sim: Backend, action: np.ndarray, cfg: MotionConfig) -> dict:
     sim.set_jaw(CLOSED)
     sim.step(grip_steps)
     grasped = sim.held()
-    mv.to(hover_pick, pick_q, cfg.approach_speed)
-    mv.to(above(hover_pick), pick_q)
+    mv.to(pick_pos + [0.0, 0.0, cfg.hover / 2], pick_q, cfg.approach_speed)
+    mv.to(above(pick_pos), pick_q)
     mv.to(above(hover_place), place_q)
     mv.to(hover_place, place_q)
     mv.to(place_pos, place_q, cfg.approach_speed)

@@ -28,6 +28,7 @@ ENV_IDS = {
     "place-red-in-green": "c3dm/PlaceRedInGreen-v0",
     "sweeping-piles": "c3dm/SweepingPiles-v0",
     "kitting-part": "c3dm/KittingPart-v0",
+    "hang-cup": "c3dm/HangCup-v0",
     "two-part-assembly": "c3dm/TwoPartAssembly-v0",
 }
 MAX_HEIGHT = 1.0
@@ -177,6 +178,7 @@ def _factory(task: str):
 PlaceRedInGreenEnv = _factory("place-red-in-green")
 SweepingPilesEnv = _factory("sweeping-piles")
 KittingPartEnv = _factory("kitting-part")
+HangCupEnv = _factory("hang-cup")
 TwoPartAssemblyEnv = _factory("two-part-assembly")
 
 

@@ -155,7 +155,7 @@ class PybulletBackend(Backend):
         for link in (0, 1):
             c.changeDynamics(bid, link, jointLowerLimit=-0.012, jointUpperLimit=g.max_opening)
         gear = c.createConstraint(bid, 0, bid, 1, p.JOINT_GEAR, [0, 1, 0], [0, 0, 0], [0, 0, 0])
-        c.changeConstraint(gear, gearRatio=-1, erp=0.2, maxForce=200)  # symmetric jaw linkage
+        c.changeConstraint(gear, gearRatio=-1, erp=0.8, maxForce=2000)  # symmetric jaw linkage
         self.ids[body.name], self.com[body.name], self.names[bid] = bid, np.zeros(3), body.name
         self._gripper = True
         self.set_jaw(0.0)

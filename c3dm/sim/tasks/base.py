@@ -15,6 +15,7 @@ TASKS = {
     "place-red-in-green": "c3dm.sim.tasks.place_red_in_green:PlaceRedInGreen",
     "sweeping-piles": "c3dm.sim.tasks.sweeping_piles:SweepingPiles",
     "kitting-part": "c3dm.sim.tasks.kitting_part:KittingPart",
+    "hang-cup": "c3dm.sim.tasks.hang_cup:HangCup",
     "two-part-assembly": "c3dm.sim.tasks.two_part_assembly:TwoPartAssembly",
 }
 

@@ -9,7 +9,8 @@ body (z = 0 is its lowest point when it lies as built), x along its long axis. S
   fit one way only)
 * other truck parts: hanger (axle bar with a side pin), kingpin (bolt), bushing, washer
 * cup: floor, ring of wall boxes, and a rectangular handle loop at +x whose hole axis is y
-* Y hanger: post on a foot, two arms rising at ``beta`` in the x-z plane; the +x arm is the hook
+* Y hanger: post on a foot, two arms rising at ``beta`` in the x-z plane from a fork 3 cm below
+  the post's top; the +x arm is the hook
 * assembly: the hanger part (bar with a pin pointing down), its loose stand, and the base part
   with a square hole
 """
@@ -90,28 +91,29 @@ def washer_parts() -> tuple[Part, ...]:
 
 # ---- hang-cup ---------------------------------------------------------------------------------
 CUP_R, CUP_H = 0.03, 0.07  # outer radius, height
-HANDLE_BAR = 0.008  # square section of the handle's bars
+HANDLE_BAR = 0.008  # the handle's bars: 8 mm across (radially / vertically) ...
+HANDLE_DEPTH = 0.014  # ... and 14 mm deep along the hole axis (so a held cup cannot roll)
 HANDLE_GAP = 0.028  # radial depth of the handle's hole (cup wall to outer bar)
 HANDLE_Z = (0.015, 0.065)  # centres of the bottom and top bars
 HANDLE_X = CUP_R + HANDLE_GAP + HANDLE_BAR / 2  # x of the outer bar's centre
-CUP_GRASP = (HANDLE_X, 0.0, (HANDLE_Z[0] + HANDLE_Z[1]) / 2)  # middle of the outer bar
+CUP_GRASP = (HANDLE_X, 0.0, 0.036)  # on the outer bar, 4 mm below its middle
 
 
 def cup_parts() -> tuple[Part, ...]:
-    b = HANDLE_BAR / 2
+    b, d = HANDLE_BAR / 2, HANDLE_DEPTH / 2
     walls = bowl_parts(CUP_R, CUP_H, wall=0.004, n_walls=12)
     x0, x1 = CUP_R - 0.002, HANDLE_X + b
     bars = tuple(
-        Part("box", ((x1 - x0) / 2, b, b), ((x0 + x1) / 2, 0.0, z)) for z in HANDLE_Z
+        Part("box", ((x1 - x0) / 2, d, b), ((x0 + x1) / 2, 0.0, z)) for z in HANDLE_Z
     )
-    outer = Part(
-        "box", (b, b, (HANDLE_Z[1] - HANDLE_Z[0]) / 2 + b), (HANDLE_X, 0.0, CUP_GRASP[2])
-    )
+    zc = (HANDLE_Z[0] + HANDLE_Z[1]) / 2
+    outer = Part("box", (b, d, (HANDLE_Z[1] - HANDLE_Z[0]) / 2 + b), (HANDLE_X, 0.0, zc))
     return (*walls, *bars, outer)
 
 
-POST_H = 0.10  # top of the hanger's post
-ARM_R, ARM_HALF = 0.004, 0.035  # hook arm: capsule radius, half length of its straight part
+POST_H = 0.10  # height of the hanger's fork (where the arms leave the post)
+POST_STUB = 0.03  # the post continues this far above the fork
+ARM_R, ARM_HALF = 0.004, 0.045  # hook arm: capsule radius, half length of its straight part
 
 
 def arm_point(beta: float, s: float) -> tuple[float, float, float]:
@@ -120,9 +122,11 @@ def arm_point(beta: float, s: float) -> tuple[float, float, float]:
 
 
 def y_hanger_parts(beta: float) -> tuple[Part, ...]:
+    """The post rises POST_STUB above the fork, so a handle sliding down the hook stops there."""
+    top = POST_H + POST_STUB
     parts = [
         Part("box", (0.03, 0.03, 0.005), (0.0, 0.0, 0.005)),
-        Part("cylinder", (0.006, POST_H / 2), (0.0, 0.0, POST_H / 2)),
+        Part("cylinder", (0.006, top / 2), (0.0, 0.0, top / 2)),
     ]
     for sign in (1, -1):
         c = arm_point(beta, ARM_HALF)
