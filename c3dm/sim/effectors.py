@@ -37,6 +37,7 @@ class MotionConfig:
     jaw_open: float = 0.02  # gripper: open finger position (m from the tool point; task sets it)
     grip_time: float = 0.3  # gripper: seconds the fingers get to close / open
     carry_z: float = 0.25  # gripper: height of the tool point while carrying between poses
+    blocked: float = 0.003  # gripper: a contact this far short of the grasp pose aborts it
 
 
 def make_effector(kind: str, park=(0.5, 0.0, 0.25)) -> Body:
@@ -149,7 +150,8 @@ def grasp_place(sim: Backend, action: np.ndarray, cfg: MotionConfig) -> dict:
     """Parallel-jaw grasp at pose ``action[:6]``, place at ``action[6:]`` (tool-point poses).
 
     Path: over the pick hover at ``carry_z``, down to the hover (``cfg.hover`` along the grasp's
-    approach axis, gripper +z), in to the grasp (stopping at first contact, a guarded move),
+    approach axis, gripper +z), in to the grasp (stopping at first contact, a guarded move; a
+    contact more than ``cfg.blocked`` short of the pose aborts the grasp: back out, park),
     close (force-clamped), lift straight up to ``carry_z`` (slowly for the first half hover),
     over and down to the place hover, in to the place pose along its approach axis, open, back
     out to the place hover, park.
@@ -168,6 +170,10 @@ def grasp_place(sim: Backend, action: np.ndarray, cfg: MotionConfig) -> dict:
     mv.to(above(hover_pick), pick_q)
     mv.to(hover_pick, pick_q)
     hit = mv.to(pick_pos, pick_q, cfg.approach_speed, stop_on_contact=True)
+    if hit and np.linalg.norm(sim.pose("effector")[0] - pick_pos) > cfg.blocked:
+        mv.to(hover_pick, pick_q, cfg.approach_speed)  # the approach was blocked: give up
+        mv.park()
+        return {"grasped": None, "contact": True, "blocked": True}
     sim.step(grip_steps // 3)  # let the driven palm catch up with its target
     sim.set_jaw(CLOSED)
     sim.step(grip_steps)
@@ -182,7 +188,7 @@ def grasp_place(sim: Backend, action: np.ndarray, cfg: MotionConfig) -> dict:
     sim.step(grip_steps)
     mv.to(hover_place, place_q, cfg.approach_speed)
     mv.park()
-    return {"grasped": grasped, "contact": hit}
+    return {"grasped": grasped, "contact": hit, "blocked": False}
 
 
 PRIMITIVES = {"pick_place": pick_place, "push": push, "grasp_place": grasp_place}

@@ -13,7 +13,8 @@ and the base fits its kit one way only). z in [0, 0.1] m.
 Success (paper: 2 cm): the base, released, lies seated in the recess (origin below 3 mm, tilt
 under 5 degrees) with position within 2 cm and yaw within 15 degrees of the kit's.
 Pick tolerance: 5 mm across the boss (the 4 cm jaw clears the 2.4 cm boss by 8 mm a side; 1 cm
-off lands a finger on an ear), 10 degrees of yaw.
+off lands a finger on an ear, which blocks the approach and aborts the grasp), 5 degrees of yaw
+(the pick yaw error is carried to the kit, whose walls leave 4 mm of clearance).
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ RELEASE_GAP = 0.006  # the base's bottom this far above the table when released
 class KittingPart(GripperTask):
     name = "kitting-part"
     jaw_open = 0.02
-    pick_tolerance = (0.005, 10.0)
+    pick_tolerance = (0.005, 5.0)
     default_distractors = (3, 6)
 
     @property

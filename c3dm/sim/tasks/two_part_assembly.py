@@ -13,8 +13,8 @@ turning (place yaw = pick yaw; the round pin fits at any yaw, same bounds). z in
 Success (paper: 0.5 cm): after release and settling, the pin's tip is at least 15 mm below the
 boss top (inside the hole) and within 5 mm of the hole's axis. The hole leaves 1.5 mm of
 clearance a side, so the place must be within about 1.5 mm. Pick tolerance: 5 mm across the bar
-(the 4 cm jaw clears the 1.4 cm bar by 13 mm a side, but the part must stay centred in the
-fingers for the pin to meet the hole), 10 degrees.
+(the 4 cm jaw clears the 1.4 cm bar by 13 mm a side, but the closing jaw centres the bar and
+drags the part in its loose stand, so a larger error moves the pin off the hole), 10 degrees.
 """
 
 from __future__ import annotations

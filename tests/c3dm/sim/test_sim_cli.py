@@ -43,6 +43,15 @@ def _run(*args):
         ),
         (["sim", "check", "--task", "place-red-in-green", "--seed", "-2"], "valid seeds"),
         (["bench", "sim", "--backend", "nope"], "valid backends"),
+        (
+            ["sim", "check", "--task", "hang-cup", "--distractors", "lots"],
+            "valid distractor sets: seen, unseen, mix, none",
+        ),
+        (
+            ["sim", "check", "--task", "sweeping-piles", "--distractors", "none"],
+            "--distractors applies only to place-red-in-green, kitting-part, hang-cup",
+        ),
+        (["bench", "sim", "--task", "hang-mug"], "hang-cup, two-part-assembly"),
     ],
 )
 def test_bad_input_one_line_exit_2(args, valid):
