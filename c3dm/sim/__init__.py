@@ -3,7 +3,8 @@
 Public API (importing this package is cheap: the simulators load on first use):
 
 * :func:`make_env` -- a ``gymnasium.Env`` for (task, backend); also registered as
-  ``c3dm/PlaceRedInGreen-v0`` and ``c3dm/SweepingPiles-v0`` (``backend=`` keyword).
+  ``c3dm/PlaceRedInGreen-v0``, ``c3dm/SweepingPiles-v0``, ``c3dm/KittingPart-v0``,
+  ``c3dm/HangCup-v0`` and ``c3dm/TwoPartAssembly-v0`` (``backend=`` keyword).
 * :func:`read_demos` -- an MCAP file written by ``c3dm demos`` -> :class:`c3dm.data.DemoSet`.
 * :func:`evaluate_action` -- run one world-unit action in an env, return (score, success, ...).
 * ``TASKS``, ``BACKENDS``, ``DISTRACTOR_SETS``, ``OBSERVATIONS``: the valid names.

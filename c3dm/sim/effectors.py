@@ -20,7 +20,7 @@ import numpy as np
 
 from c3dm.sim.backend import Backend
 from c3dm.sim.geometry import pose_from_action, rotate, slerp
-from c3dm.sim.gripper import CLOSED, gripper_body
+from c3dm.sim.gripper import CLOSED, GRIPPER, gripper_body
 from c3dm.sim.scene import COLORS, Body, Part
 
 EFFECTORS = ("suction", "spatula", "gripper")
@@ -38,6 +38,7 @@ class MotionConfig:
     grip_time: float = 0.3  # gripper: seconds the fingers get to close / open
     carry_z: float = 0.25  # gripper: height of the tool point while carrying between poses
     blocked: float = 0.003  # gripper: a contact this far short of the grasp pose aborts it
+    release_extra: float = 0.005  # gripper: opens this much wider to release than to grasp
 
 
 def make_effector(kind: str, park=(0.5, 0.0, 0.25)) -> Body:
@@ -153,8 +154,9 @@ def grasp_place(sim: Backend, action: np.ndarray, cfg: MotionConfig) -> dict:
     approach axis, gripper +z), in to the grasp (stopping at first contact, a guarded move; a
     contact more than ``cfg.blocked`` short of the pose aborts the grasp: back out, park),
     close (force-clamped), lift straight up to ``carry_z`` (slowly for the first half hover),
-    over and down to the place hover, in to the place pose along its approach axis, open, back
-    out to the place hover, park.
+    over and down to the place hover, in to the place pose along its approach axis, open (5 mm
+    wider than for the grasp, so a settling part does not lean on a finger), back out to the
+    place hover, park.
     """
     pick_pos, pick_q = pose_from_action(action[:6])
     place_pos, place_q = pose_from_action(action[6:])
@@ -184,7 +186,7 @@ def grasp_place(sim: Backend, action: np.ndarray, cfg: MotionConfig) -> dict:
     mv.to(hover_place, place_q)
     mv.to(place_pos, place_q, cfg.approach_speed)
     sim.step(grip_steps // 3)
-    sim.set_jaw(cfg.jaw_open)
+    sim.set_jaw(min(GRIPPER.max_opening, cfg.jaw_open + cfg.release_extra))
     sim.step(grip_steps)
     mv.to(hover_place, place_q, cfg.approach_speed)
     mv.park()

@@ -44,7 +44,7 @@ def truck_base_parts() -> tuple[Part, ...]:
     )
 
 
-def kit_parts(clearance: float = 0.004, wall: float = 0.008, height: float = 0.008):
+def kit_parts(clearance: float = 0.004, wall: float = 0.008, height: float = 0.012):
     """Walls around the truck base's outline (origin where the seated base's origin is)."""
     c, t, h = clearance, wall, height / 2
     ax, ay = PLATE[0] + c, PLATE[1] + c  # main recess half extents
