@@ -13,9 +13,12 @@ a horizontal grasp approaching along ``(cos rz, sin rz, 0)`` is ``ry = pi/2`` (E
 
 Each finger is a box on a prismatic joint; its joint value ``q`` is the distance from the tool
 point to the finger's inner face (0 = faces meet; negative = squeezing past each other, which
-only happens on empty air since the fingers do not collide with each other). Fingers are driven
-by a position servo whose force is clamped to ``force`` newtons: they close until contact and
-then press with at most that force, so a part is held by friction alone (no weld).
+only happens on empty air since the fingers do not collide with each other). The two joints are
+coupled to move symmetrically (a jaw linkage: a joint equality in MuJoCo, a gear constraint in
+pybullet), so a closing jaw centres the part. Fingers are driven by position servos whose force
+is clamped to ``force`` newtons: they close until contact and then press with at most that
+force, so a part is held by friction alone (no weld). 15 N: enough to carry the 80-100 g parts
+through the tasks' turns; 25 N made pybullet's box contacts jitter and twist the kitting base.
 """
 
 from __future__ import annotations
