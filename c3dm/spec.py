@@ -40,6 +40,9 @@ TASKS: dict[str, dict[str, bool]] = {
     "synthetic": {"sim": False, "distractors": False},
     "place-red-in-green": {"sim": True, "distractors": True},
     "sweeping-piles": {"sim": True, "distractors": False},
+    "kitting-part": {"sim": True, "distractors": True},
+    "hang-cup": {"sim": True, "distractors": True},
+    "two-part-assembly": {"sim": True, "distractors": True},
 }
 METHODS = ("c3dm", "diffusion-policy", "conv-mlp", "ibc")
 DIFFUSION_METHODS = ("c3dm", "diffusion-policy")
