@@ -104,7 +104,7 @@ background:#6e7781}
 .bar{display:inline-block;width:120px;height:10px;background:#e6e9ed;border-radius:5px;vertical-align:middle}
 .bar span{display:block;height:100%;background:#2da44e;border-radius:5px}
 .note{background:#fff8c5;border:1px solid #e9d77a;padding:6px 10px;border-radius:4px}
-svg.plot,img.strip{width:100%;max-width:820px;height:auto;display:block;background:#fff}
+svg.plot{width:100%;max-width:820px;height:auto;display:block;background:#fff}img.strip{max-width:100%;height:auto;display:block;background:#fff}
 figure{margin:.6em 0}figcaption{font-size:.85em;color:#57606a}ul.cmp li{margin:.2em 0}
 small,.muted{color:#57606a}@media (max-width:600px){body{font-size:14px}main{padding:8px}
 th,td{padding:3px 5px}
