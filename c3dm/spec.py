@@ -34,6 +34,9 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 SPEC_VERSION = 1  # part of every key: bump when a stage's output changes meaning
+# part of a method's model, evaluation and run keys: bump when its training changes, so that
+# cached models and results of the old code are not reused (c3dm 2: t ~ u^0.5)
+METHOD_VERSIONS = {"c3dm": 2}
 
 # task -> what it has: a simulator (backend, observation), distractor sets
 TASKS: dict[str, dict[str, bool]] = {
@@ -206,7 +209,10 @@ def canonical_json(obj: dict) -> str:
 
 
 def _hash(kind: str, obj: dict) -> str:
-    payload = canonical_json({"kind": kind, "version": SPEC_VERSION, "fields": obj})
+    fields = dict(obj)
+    if kind != "demos" and METHOD_VERSIONS.get(fields.get("method"), 1) != 1:
+        fields["method_version"] = METHOD_VERSIONS[fields["method"]]
+    payload = canonical_json({"kind": kind, "version": SPEC_VERSION, "fields": fields})
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 

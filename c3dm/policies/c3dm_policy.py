@@ -20,12 +20,15 @@ next time with fresh noise. Returns a_0 and the trace.
 Defaults and why (README, method section): zoom_ratio 0.2 (paper, sim); linear schedule
 (paper, sim); K = 1 noisy sample per image (paper's best for C3DM); jitter
 min(0.1 + 0.5 t, 0.9) of the half-window (the synthetic-benchmark prototype: the encoder must
-see the target near the window's centre at small t to learn its orientation); t uniform as in
-the paper (``t_power`` = 1; the prototype's t = u^2 failed here: 1 % vs 41 % position success
-on validation images) but floored at t_min = 0.05, because the eps-MSE weighs an action error
-by 1 / sigma(t)^2: without the floor near-noise-free samples dominate the gradient and the
-large-t steps, which must find the target in the whole image, never learn (validation: 0 % ->
-36 % position success at the same budget).
+see the target near the window's centre at small t to learn its orientation); training times
+t = t_min + (1 - t_min) u^0.5 (``t_power`` = 0.5), not the paper's uniform t: the first,
+whole-image steps decide where the window goes, and with uniform t only about a fifth of the
+samples see a near-whole image (place-red-in-green, 30 demos, quick budget, 50 validation
+episodes per seed: uniform 42 / 66 / 0 %, u^0.5 98 / 100 / 54 % for seeds 0 / 1 / 2; u^2,
+more samples at small t, was worse still: 1 % vs 41 % position success on synthetic
+validation images); floored at t_min = 0.05, because the eps-MSE weighs an action error by
+1 / sigma(t)^2: without the floor near-noise-free samples dominate the gradient and the
+large-t steps never learn (validation: 0 % -> 36 % position success at the same budget).
 """
 
 from __future__ import annotations
@@ -62,7 +65,7 @@ class C3DMConfig(BaseConfig):
     jitter0: float = 0.1
     jitter1: float = 0.5
     jitter_max: float = 0.9
-    t_power: float = 1.0
+    t_power: float = 0.5
     t_min: float = 0.05
     noise_samples: int = 1
     time_embed: int = 64

@@ -121,3 +121,15 @@ def test_spec_module_is_torch_free_and_knows_every_task():
     from c3dm.sim import TASKS as SIM_TASKS
 
     assert set(TASKS) == {"synthetic", *SIM_TASKS}
+
+
+def test_a_method_version_bump_changes_that_methods_keys_only(monkeypatch):
+    import c3dm.spec as spec
+
+    c3dm, dp = resolve({"method": "c3dm"}), resolve({"method": "diffusion-policy"})
+    before = stage_keys(c3dm), stage_keys(dp), run_key(c3dm)
+    monkeypatch.setitem(spec.METHOD_VERSIONS, "c3dm", spec.METHOD_VERSIONS["c3dm"] + 1)
+    after = stage_keys(c3dm), stage_keys(dp), run_key(c3dm)
+    assert after[1] == before[1]  # Diffusion Policy's cache stays valid
+    assert after[0]["demos"] == before[0]["demos"]  # so do the demonstrations
+    assert after[0]["model"] != before[0]["model"] and after[2] != before[2]
