@@ -229,16 +229,3 @@ def stage_keys(resolved: dict) -> dict[str, str]:
         out[stage] = _hash(stage, part)
     return out
 
-
-def load_spec_file(path) -> dict:
-    """Read a JSON spec file and resolve it; file and JSON errors become SpecError."""
-    try:
-        with open(path, encoding="utf-8") as f:
-            data = json.load(f)
-    except OSError as exc:
-        raise SpecError([{"path": "(file)", "message": f"cannot read {path}: {exc.strerror}"}]) \
-            from None
-    except json.JSONDecodeError as exc:
-        raise SpecError([{"path": "(file)", "message": f"{path} is not valid JSON: {exc}"}]) \
-            from None
-    return resolve(data)

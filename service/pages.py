@@ -12,16 +12,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from service.api import _resp
 from service.errors import ApiError
 
 PAGE_LIMIT = 500  # sweeps on the index page
 RUN_FILES = ("fixation.png", "fixation.rrd", "rollouts.mcap", "metrics.json", "log.txt")
-
-
-def _resp(status, body, content_type):
-    from service.app import Response
-
-    return Response(status, body, content_type=content_type)
 
 
 def _jsonl(path: Path) -> list[dict] | None:
@@ -77,14 +72,14 @@ def index(req):
     sweeps = req.app.store.all("SELECT * FROM sweeps ORDER BY seq DESC LIMIT ?",
                                (PAGE_LIMIT,))
     html = index_page([_sweep_dict(req.app, s) for s in sweeps])
-    return _resp(200, html, "text/html; charset=utf-8")
+    return _resp(200, html, content_type="text/html; charset=utf-8")
 
 
 def sweep_report(req):
     from reports.pages import sweep_page
 
     sweep, rows = _sweep_and_rows(req)
-    return _resp(200, sweep_page(sweep, rows), "text/html; charset=utf-8")
+    return _resp(200, sweep_page(sweep, rows), content_type="text/html; charset=utf-8")
 
 
 def run_page(req):
@@ -95,7 +90,7 @@ def run_page(req):
     sweep = req.app.store.one("SELECT * FROM sweeps WHERE id = ?", (run["sweep_id"],))
     html = page(_row(req.app, run, details=True),
                 sweep=_sweep_dict(req.app, sweep) if sweep else None)
-    return _resp(200, html, "text/html; charset=utf-8")
+    return _resp(200, html, content_type="text/html; charset=utf-8")
 
 
 def export(fmt: str):
@@ -107,7 +102,7 @@ def export(fmt: str):
         if fmt not in EXPORTS:  # the route table lists only known formats
             raise ApiError(404, "not_found", f"no export {fmt!r}")
         sweep, rows = _sweep_and_rows(req)
-        return _resp(200, render(build_report(sweep, rows), fmt), EXPORTS[fmt])
+        return _resp(200, render(build_report(sweep, rows), fmt), content_type=EXPORTS[fmt])
 
     handler.__name__ = f"export_{fmt}"
     return handler

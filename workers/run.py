@@ -32,6 +32,7 @@ Every event also has ``"t"`` (unix seconds) and ``"run"`` (the run key).
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import time
@@ -47,7 +48,9 @@ EVAL_SEED0 = 10**15
 VALIDATION_SEED0 = 2 * 10**15
 RECORDED_EPISODES = 3  # episodes in fixation.rrd (the first one also in fixation.png)
 SYNTHETIC_METRES_PER_UNIT = 0.25  # the synthetic [-1, 1]^2 world read as a 0.5 m table
-EVAL_FILES = ("metrics.json", "episodes.jsonl", "fixation.rrd", "fixation.png", "rollouts.mcap")
+# the files of an evaluation entry placed into the run folder (metrics.json is written there
+# last, with this run's own fields added)
+RUN_FILES = ("episodes.jsonl", "fixation.rrd", "fixation.png", "rollouts.mcap", "train.jsonl")
 Emit = Callable[[dict], None]
 
 
@@ -110,10 +113,9 @@ def _stages(r: dict, key: str, keys: dict, out: Path, cache: Cache, log: RunLog)
     if reused:
         log.event(event="stage", stage="eval", status="cached")
         log.line(f"evaluation {keys['eval']} reused from the cache")
-    for name in EVAL_FILES:
-        if (entry / name).exists() and name != "metrics.json":
+    for name in RUN_FILES:
+        if (entry / name).exists():
             link_or_copy(entry / name, out / name)
-    link_or_copy(entry / "train.jsonl", out / "train.jsonl")
     metrics = json.loads((entry / "metrics.json").read_text())
     metrics.update(run_key=key, evaluation_reused=reused)
     return metrics
@@ -181,8 +183,9 @@ def policy_settings(r: dict) -> dict:
     w = r["encoder_width"]
     settings: dict = {"widths": (w, 2 * w, 4 * w, 8 * w)}
     if r["method"] == "c3dm":
-        settings.update(constrain=r["constrain"], drift=r["drift"], zoom_ratio=r["zoom_ratio"]
-                        or 0.2)
+        settings.update(constrain=r["constrain"], drift=r["drift"])
+        if r["zoom_ratio"] is not None:  # null for the mask variant
+            settings["zoom_ratio"] = r["zoom_ratio"]
     if r["noisy_samples"] is not None:
         settings.update(schedule=r["schedule"], noise_samples=r["noisy_samples"])
     return settings
@@ -194,8 +197,6 @@ def _model(r: dict, key: str, demos, cache: Cache, log: RunLog):
     from c3dm.policies import load_policy, make_policy
     from c3dm.spec import MODEL_FIELDS
     from c3dm.train import Trainer, steps_per_epoch
-
-    info: dict = {}
 
     def fill(tmp: Path) -> None:
         log.event(event="stage", stage="train", status="start")
@@ -220,8 +221,6 @@ def _model(r: dict, key: str, demos, cache: Cache, log: RunLog):
             rows.append({"epoch": epoch, "loss": loss, "seconds": round(trainer.seconds, 3)})
             log.event(event="progress", stage="train", epoch=epoch, epochs=n, loss=loss)
             if epoch % every == 0 or epoch == n:
-                import io
-
                 buf = io.BytesIO()
                 torch.save({"trainer": trainer.state_dict(), "epochs": rows}, buf)
                 atomic_write(ckpt, buf.getvalue())

@@ -134,6 +134,9 @@ class DemoWriter:
         oracle_success: bool,
         frame: ImageFrame,
     ) -> None:
+        """One record; the image topics are written for the views ``obs`` has (``image``,
+        ``image_hr``: RGB uint8; ``depth``, ``depth_hr``: height maps), so rollout recordings
+        can hold the low-resolution views only."""
         t_ns = self.count * 1_000_000_000
         stamp = {"sec": self.count, "nsec": 0}
         self._put(
