@@ -12,14 +12,29 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import json
 import sys
+from pathlib import Path
 
 from c3dm.errors import UsageError
 
 COMMAND_MODULES = (
     "c3dm.bench_synthetic", "c3dm.sim.cli", "workers.cli", "reports.cli", "service.cli",
 )
-__all__ = ["UsageError", "build_parser", "main"]
+__all__ = ["UsageError", "build_parser", "main", "read_json_arg"]
+
+
+def read_json_arg(path: str):
+    """The JSON in the file ``path`` (``-``: standard input); a one-line UsageError if it cannot
+    be read or parsed."""
+    try:
+        text = sys.stdin.read() if path == "-" else Path(path).read_text("utf-8")
+    except OSError as exc:
+        raise UsageError(f"cannot read {path}: {exc.strerror}") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise UsageError(f"{path} is not valid JSON: {exc}") from None
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -166,14 +166,9 @@ def _fmt_s(seconds: float) -> str:
 
 
 def cmd_submit(args) -> int:
-    try:
-        text = sys.stdin.read() if args.file == "-" else Path(args.file).read_text("utf-8")
-    except OSError as exc:
-        raise UsageError(f"cannot read {args.file}: {exc.strerror}") from None
-    try:
-        body = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise UsageError(f"{args.file} is not valid JSON: {exc}") from None
+    from c3dm.cli import read_json_arg
+
+    body = read_json_arg(args.file)
     client = _client(args)
     headers = {"Idempotency-Key": args.idempotency_key} if args.idempotency_key else {}
     created = _call(client.post, "/sweeps", body, headers)

@@ -11,7 +11,6 @@ import argparse
 import json
 import os
 import sys
-from pathlib import Path
 
 DEFAULT_CACHE = "var/cache"
 
@@ -35,16 +34,9 @@ def register(commands, bench) -> None:
 
 
 def _load(args) -> dict:
-    from c3dm.errors import UsageError
+    from c3dm.cli import UsageError, read_json_arg
 
-    try:
-        text = sys.stdin.read() if args.spec == "-" else Path(args.spec).read_text()
-    except OSError as exc:
-        raise UsageError(f"cannot read {args.spec}: {exc.strerror}") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise UsageError(f"{args.spec} is not valid JSON: {exc}") from None
+    data = read_json_arg(args.spec)
     if not isinstance(data, dict):
         raise UsageError(f"{args.spec}: a run spec must be a JSON object")
     for item in args.set:
