@@ -29,7 +29,7 @@ from torch import nn
 
 from c3dm.context import affine, rotation_matrix, sample_window
 from c3dm.data import DemoSet
-from c3dm.frames import ActionSpace, ImageFrame, action_xy_to_grid
+from c3dm.frames import POSE_DIM, ActionSpace, ImageFrame, action_xy_to_grid
 from c3dm.nets import Encoder
 
 
@@ -46,6 +46,7 @@ class BaseConfig:
     embed: int = 256
     rotate_aug: bool = True
     supersample: int = 2
+    yaw_circle: bool = False
 
     CHOICES = {}
 
@@ -129,6 +130,17 @@ class Policy(nn.Module):
         g = np.stack([action_xy_to_grid(space, frame, 0), action_xy_to_grid(space, frame, 6)])
         self.register_buffer("g_from_a", torch.as_tensor(g, dtype=torch.float32))
         self.register_buffer("active", torch.as_tensor(space.active))
+        per = np.asarray(space.periodic)
+        if cfg.yaw_circle and (per[:POSE_DIM] != per[POSE_DIM:]).any():
+            raise ConfigError("yaw_circle=True needs the same periodic dimensions in the pick "
+                              f"and the place pose; this task's are {list(space.periodic)}")
+        self._circle = [i for i in range(POSE_DIM) if cfg.yaw_circle and per[i]]
+        self.pose_dim = POSE_DIM + len(self._circle)
+        self.action_dim = 2 * self.pose_dim
+        # the normalised action dimension each latent dimension comes from
+        src = [i for i in range(POSE_DIM) for _ in range(2 if i in self._circle else 1)]
+        src = src + [i + POSE_DIM for i in src]
+        self.register_buffer("latent_active", torch.as_tensor(space.active[src]))
         lo, hi = np.asarray(space.low), np.asarray(space.high)
         self._yaw_dims = [i for i in (3, 9) if space.periodic[i]]
         self._yaw_period = {i: float(hi[i] - lo[i]) for i in self._yaw_dims}
@@ -137,6 +149,42 @@ class Policy(nn.Module):
         # when imgTreal is a similarity; we conjugate with world->grid to be exact in general
         w2g = action_xy_to_grid(space, frame, 0) @ np.linalg.inv(_denorm_matrix(space, 0))
         self.register_buffer("grid_from_world", torch.as_tensor(w2g, dtype=torch.float32))
+
+    # --- the action as the networks see it ----------------------------------------------
+    def pose_latent(self, pose: torch.Tensor) -> torch.Tensor:
+        """A normalised pose ``(B, 6)`` -> ``(B, pose_dim)``: each periodic dimension y (one
+        period spans [-1, 1]) becomes (cos pi y, sin pi y); x, y stay the first two."""
+        if not self._circle:
+            return pose
+        cols = []
+        for i in range(POSE_DIM):
+            y = pose[:, i]
+            cols += [torch.cos(math.pi * y), torch.sin(math.pi * y)] if i in self._circle else [y]
+        return torch.stack(cols, 1)
+
+    def pose_from_latent(self, z: torch.Tensor) -> torch.Tensor:
+        """Inverse of :meth:`pose_latent` (a periodic dimension is the angle of its pair,
+        whatever the pair's length)."""
+        if not self._circle:
+            return z
+        cols, j = [], 0
+        for i in range(POSE_DIM):
+            if i in self._circle:
+                cols.append(torch.atan2(z[:, j + 1], z[:, j]) / math.pi)
+                j += 2
+            else:
+                cols.append(z[:, j])
+                j += 1
+        return torch.stack(cols, 1)
+
+    def action_latent(self, action: torch.Tensor) -> torch.Tensor:
+        """``(B, 12)`` -> ``(B, action_dim)``, pose by pose."""
+        return torch.cat([self.pose_latent(action[:, :POSE_DIM]),
+                          self.pose_latent(action[:, POSE_DIM:])], 1)
+
+    def action_from_latent(self, z: torch.Tensor) -> torch.Tensor:
+        return torch.cat([self.pose_from_latent(z[:, :self.pose_dim]),
+                          self.pose_from_latent(z[:, self.pose_dim:])], 1)
 
     # --- normalisation -------------------------------------------------------------------
     def set_image_stats(self, demos: DemoSet) -> None:

@@ -92,8 +92,8 @@ class C3DMPolicy(Policy):
 
     def __init__(self, space, frame, cfg: C3DMConfig, in_ch):
         super().__init__(space, frame, cfg, in_ch)
-        din = cfg.embed + POSE_DIM + cfg.time_embed + len(CHAINS) + POSE_DIM
-        self.denoiser = SkipMLP(din, POSE_DIM, cfg.hidden)
+        d = self.pose_dim
+        self.denoiser = SkipMLP(cfg.embed + d + cfg.time_embed + len(CHAINS) + d, d, cfg.hidden)
 
     # --- one denoiser evaluation ----------------------------------------------------------
     def _half(self, t: torch.Tensor) -> torch.Tensor:
@@ -130,11 +130,12 @@ class C3DMPolicy(Policy):
         action, image_hr, background = action[idx], batch["image_hr"][idx], batch["background"][idx]
         rot = None if rot is None else rot[idx]
         chain = torch.randint(0, len(CHAINS), (n,), generator=generator)
-        poses = torch.stack([action[:, :POSE_DIM], action[:, POSE_DIM:]], 1)
+        poses = torch.stack([self.pose_latent(action[:, :POSE_DIM]),
+                             self.pose_latent(action[:, POSE_DIM:])], 1)
         a0 = poses[torch.arange(n), chain]
         cond = torch.where(chain[:, None] == 1, poses[:, 0], torch.zeros_like(a0))
         t = sample_train_times(n, generator, self.cfg.t_power, self.cfg.t_min)
-        eps = torch.randn(n, POSE_DIM, generator=generator)
+        eps = torch.randn(n, self.pose_dim, generator=generator)
         a_t = add_noise(a0, eps, t, self.cfg.drift, self.cfg.schedule)
         g = self.g_from_a[chain]
         p = ctx.affine(g, a0[:, :2])
@@ -157,14 +158,15 @@ class C3DMPolicy(Policy):
         b = image_hr.shape[0]
         times = inference_times(timesteps or self.cfg.timesteps)
         poses, trace = [], {}
-        cond = torch.zeros(b, POSE_DIM)
+        d = self.pose_dim
+        cond = torch.zeros(b, d)
         for k, name in enumerate(CHAINS):
             chain = torch.full((b,), k, dtype=torch.long)
             g = self.g_from_a[k]
             if self.cfg.drift:
-                a_t = torch.randn(b, POSE_DIM, generator=generator)
+                a_t = torch.randn(b, d, generator=generator)
             else:
-                a_t = torch.rand(b, POSE_DIM, generator=generator) * 2 - 1
+                a_t = torch.rand(b, d, generator=generator) * 2 - 1
             p = ctx.affine(g[None], a_t[:, :2].clamp(-1, 1))
             steps = {"t": [], "fixation_px": [], "window_centre_px": [], "window_half": [],
                      "a_t": [], "a0_hat": [], "view": []}
@@ -182,7 +184,7 @@ class C3DMPolicy(Policy):
                                  ("window_half", half), ("a_t", a_t), ("a0_hat", a0)):
                     steps[key].append(val)
                 p = ctx.affine(g[None], a0[:, :2])
-                noise = torch.randn(b, POSE_DIM, generator=generator)
+                noise = torch.randn(b, d, generator=generator)
                 a_t = add_noise(a0, noise, t_next, self.cfg.drift, self.cfg.schedule)
             poses.append(a0)
             cond = a0
@@ -192,6 +194,6 @@ class C3DMPolicy(Policy):
                 trace[name][key] = ctx.grid_to_pixel(torch.as_tensor(trace[name][key]),
                                                      size).numpy()
             trace[name]["t"] = trace[name]["t"][:, 0]
-        action = self.to_world(torch.cat(poses, 1))
+        action = self.to_world(torch.cat([self.pose_from_latent(p) for p in poses], 1))
         return action, trace
 

@@ -6,7 +6,6 @@ import dataclasses
 
 import torch
 
-from c3dm.frames import ACTION_DIM
 from c3dm.nets import SkipMLP
 from c3dm.policies.base import BaseConfig, Policy
 
@@ -22,7 +21,7 @@ class ConvMLPPolicy(Policy):
 
     def __init__(self, space, frame, cfg: ConvMLPConfig, in_ch):
         super().__init__(space, frame, cfg, in_ch)
-        self.head = SkipMLP(cfg.embed, ACTION_DIM, cfg.hidden)
+        self.head = SkipMLP(cfg.embed, self.action_dim, cfg.hidden)
 
     def _forward(self, image_hr, background, rot=None) -> torch.Tensor:
         return torch.tanh(self.head(self.encoder(self.full_view(image_hr, background, rot))))
@@ -30,11 +29,11 @@ class ConvMLPPolicy(Policy):
     def compute_loss(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
         rot, action = self.augment(batch["action"], generator)
         pred = self._forward(batch["image_hr"], batch["background"], rot)
-        err = (pred - action).pow(2) * self.active
-        return err.sum(1).mean() / self.active.sum()
+        err = (pred - self.action_latent(action)).pow(2) * self.latent_active
+        return err.sum(1).mean() / self.latent_active.sum()
 
     @torch.no_grad()
     def predict(self, obs: dict, generator: torch.Generator | None = None):
         self.eval()
         image_hr, background = self.obs_tensors(obs)
-        return self.to_world(self._forward(image_hr, background)), {}
+        return self.to_world(self.action_from_latent(self._forward(image_hr, background))), {}

@@ -20,7 +20,6 @@ from c3dm.diffusion import (
     sample_train_times,
     timestep_encoding,
 )
-from c3dm.frames import ACTION_DIM
 from c3dm.nets import SkipMLP
 from c3dm.policies.base import BaseConfig, ConfigError, Policy
 
@@ -47,7 +46,8 @@ class DiffusionPolicy(Policy):
 
     def __init__(self, space, frame, cfg: DiffusionPolicyConfig, in_ch):
         super().__init__(space, frame, cfg, in_ch)
-        self.denoiser = SkipMLP(cfg.embed + ACTION_DIM + cfg.time_embed, ACTION_DIM, cfg.hidden)
+        self.denoiser = SkipMLP(cfg.embed + self.action_dim + cfg.time_embed, self.action_dim,
+                                cfg.hidden)
 
     def _eps(self, emb, a_t, t):
         return self.denoiser(torch.cat([emb, a_t, timestep_encoding(t, self.cfg.time_embed)], 1))
@@ -56,7 +56,7 @@ class DiffusionPolicy(Policy):
         rot, action = self.augment(batch["action"], generator)
         emb = self.encoder(self.full_view(batch["image_hr"], batch["background"], rot))
         idx = torch.arange(action.shape[0]).repeat_interleave(self.cfg.noise_samples)
-        a0, emb = action[idx], emb[idx]
+        a0, emb = self.action_latent(action)[idx], emb[idx]
         t = sample_train_times(len(idx), generator, 1.0, self.cfg.t_min)
         eps = torch.randn(a0.shape, generator=generator)
         a_t = add_noise(a0, eps, t, True, self.cfg.schedule)
@@ -70,12 +70,13 @@ class DiffusionPolicy(Policy):
         b = image_hr.shape[0]
         emb = self.encoder(self.full_view(image_hr, background))
         times = inference_times(timesteps or self.cfg.timesteps)
-        a_t = torch.randn(b, ACTION_DIM, generator=generator)
+        a_t = torch.randn(b, self.action_dim, generator=generator)
         a0s = []
         for i in range(len(times) - 1):
             t, t_next = times[i].expand(b), times[i + 1].expand(b)
             a0 = predict_a0(a_t, self._eps(emb, a_t, t), t, True, self.cfg.schedule)
             a0s.append(a0)
-            noise = torch.randn(b, ACTION_DIM, generator=generator)
+            noise = torch.randn(b, self.action_dim, generator=generator)
             a_t = add_noise(a0, noise, t_next, True, self.cfg.schedule)
-        return self.to_world(a0), {"t": times[:-1].numpy(), "a0_hat": torch.stack(a0s).numpy()}
+        trace = {"t": times[:-1].numpy(), "a0_hat": torch.stack(a0s).numpy()}
+        return self.to_world(self.action_from_latent(a0)), trace

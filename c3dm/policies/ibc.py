@@ -16,7 +16,6 @@ import dataclasses
 import torch
 import torch.nn.functional as F
 
-from c3dm.frames import ACTION_DIM
 from c3dm.nets import SkipMLP
 from c3dm.policies.base import BaseConfig, ConfigError, Policy
 
@@ -42,23 +41,24 @@ class IBCPolicy(Policy):
 
     def __init__(self, space, frame, cfg: IBCConfig, in_ch):
         super().__init__(space, frame, cfg, in_ch)
-        self.energy = SkipMLP(cfg.embed + ACTION_DIM, 1, cfg.hidden)
+        self.energy = SkipMLP(cfg.embed + self.action_dim, 1, cfg.hidden)
 
     def _energy(self, emb: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """emb (B, E), actions (B, M, 12) -> energies (B, M)."""
+        """emb (B, E), latent actions (B, M, action_dim) -> energies (B, M)."""
         b, m, _ = actions.shape
         x = torch.cat([emb[:, None].expand(b, m, emb.shape[1]), actions], -1)
         return self.energy(x).squeeze(-1)
 
     def _uniform(self, b: int, m: int, generator) -> torch.Tensor:
-        u = torch.rand(b, m, ACTION_DIM, generator=generator) * 2 - 1
-        return u * self.active
+        u = torch.rand(b, m, self.action_dim, generator=generator) * 2 - 1
+        return u * self.latent_active
 
     def compute_loss(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
         rot, action = self.augment(batch["action"], generator)
         emb = self.encoder(self.full_view(batch["image_hr"], batch["background"], rot))
         b = action.shape[0]
-        cands = torch.cat([action[:, None], self._uniform(b, self.cfg.negatives, generator)], 1)
+        negatives = self._uniform(b, self.cfg.negatives, generator)
+        cands = torch.cat([self.action_latent(action)[:, None], negatives], 1)
         logits = -self._energy(emb, cands) / self.cfg.temperature
         return F.cross_entropy(logits, torch.zeros(b, dtype=torch.long))
 
@@ -72,9 +72,10 @@ class IBCPolicy(Policy):
         for _ in range(self.cfg.iters):
             probs = torch.softmax(-self._energy(emb, cands) / self.cfg.temperature, 1)
             idx = torch.multinomial(probs, m, replacement=True, generator=generator)
-            cands = torch.gather(cands, 1, idx[..., None].expand(b, m, ACTION_DIM))
-            cands = cands + noise * torch.randn(cands.shape, generator=generator) * self.active
+            cands = torch.gather(cands, 1, idx[..., None].expand(b, m, self.action_dim))
+            step = torch.randn(cands.shape, generator=generator) * self.latent_active
+            cands = cands + noise * step
             cands = cands.clamp(-1, 1)
             noise *= self.cfg.shrink
         best = self._energy(emb, cands).argmin(1)
-        return self.to_world(cands[torch.arange(b), best]), {}
+        return self.to_world(self.action_from_latent(cands[torch.arange(b), best])), {}

@@ -11,7 +11,10 @@ from c3dm.synthetic import make_demos
 
 TINY = {"widths": (8, 8, 8, 8), "hidden": 32, "embed": 32}
 VARIANTS = [("c3dm", {}), ("c3dm", {"drift": True}), ("c3dm", {"constrain": "mask"}),
-            ("diffusion-policy", {}), ("conv-mlp", {}), ("ibc", {"negatives": 16, "samples": 64})]
+            ("c3dm", {"yaw_circle": True}), ("diffusion-policy", {}),
+            ("diffusion-policy", {"yaw_circle": True}), ("conv-mlp", {}),
+            ("conv-mlp", {"yaw_circle": True}), ("ibc", {"negatives": 16, "samples": 64}),
+            ("ibc", {"negatives": 16, "samples": 64, "yaw_circle": True})]
 
 
 @pytest.fixture(scope="module")
@@ -72,15 +75,18 @@ def test_config_errors_name_the_bad_value_and_the_valid_ones(demos):
         make_policy("c3dm", demos.space, demos.frame, 3, jitter_max=1.0)
 
 
-@pytest.mark.parametrize("drift", [False, True])
+@pytest.mark.parametrize("drift,circle", [(False, False), (True, False), (False, True)])
 @pytest.mark.parametrize("constrain", ["zoom", "mask"])
-def test_fddp_with_oracle_denoiser_converges_to_target(drift, constrain, demos):
-    """Algorithm 2 with an eps_theta that returns the true noise lands on the demonstration."""
-    policy = _make("c3dm", {"drift": drift, "constrain": constrain, "timesteps": 10}, demos)
+def test_fddp_with_oracle_denoiser_converges_to_target(drift, circle, constrain, demos):
+    """Algorithm 2 with an eps_theta that returns the true noise lands on the demonstration
+    (also with the yaw as a point on the circle)."""
+    policy = _make("c3dm", {"drift": drift, "constrain": constrain, "timesteps": 10,
+                            "yaw_circle": circle}, demos)
     target = torch.as_tensor(demos.space.normalize(demos.action[:4]), dtype=torch.float32)
 
     def oracle(img, a_t, t, chain, cond, g, c, half):
-        a0 = torch.where(chain[:, None] == 0, target[:, :6], target[:, 6:])
+        a0 = torch.where(chain[:, None] == 0, policy.pose_latent(target[:, :6]),
+                         policy.pose_latent(target[:, 6:]))
         ab = D.alpha_bar(t)[:, None]
         return (a_t - (ab.sqrt() if drift else 1.0) * a0) / (1 - ab).sqrt()
 
@@ -90,7 +96,8 @@ def test_fddp_with_oracle_denoiser_converges_to_target(drift, constrain, demos):
     assert np.allclose(action, demos.action[:4], atol=1e-4)
     for chain in ("pick", "place"):
         tr = trace[chain]
-        assert tr["a0_hat"].shape == (10, 4, 6) and tr["fixation_px"].shape == (10, 4, 2)
+        assert tr["a0_hat"].shape == (10, 4, policy.pose_dim)
+        assert tr["fixation_px"].shape == (10, 4, 2)
         assert np.allclose(tr["t"], np.linspace(1, 0.1, 10))
         # windows shrink from the whole image to the final ratio (the mask's floor holds last)
         assert np.all(np.diff(tr["window_half"], axis=0) <= 1e-6)
@@ -142,3 +149,23 @@ def test_short_training_reduces_loss(demos):
     stats = train(policy, demos, steps=150, batch_size=8, lr=3e-3, seed=0, progress=False)
     assert held_loss() < 0.7 * before
     assert stats["images_per_s"] > 0 and len(stats["losses"]) == 150
+
+
+def test_periodic_yaw_as_a_point_on_the_circle(demos):
+    """``yaw_circle``: the networks see a periodic yaw as (cos, sin), so the two ends of its
+    range are one point, and the latent action maps back to the same action."""
+    policy = _make("diffusion-policy", {"yaw_circle": True}, demos)
+    assert policy.pose_dim == 7 and policy.action_dim == 14
+    a = torch.rand(50, 12, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    assert torch.allclose(policy.action_from_latent(policy.action_latent(a)), a, atol=1e-5)
+    ends = torch.zeros(2, 6)
+    ends[0, 3], ends[1, 3] = -0.999, 0.999
+    lat = policy.pose_latent(ends)
+    assert float((lat[0] - lat[1]).abs().max()) < 0.01
+    assert _make("diffusion-policy", {}, demos).action_dim == 12  # off by default
+    from c3dm.frames import ActionSpace
+
+    mixed = ActionSpace(demos.space.low, demos.space.high,
+                        tuple([False] * 3 + [True] + [False] * 8))
+    with pytest.raises(ConfigError, match="same periodic dimensions"):
+        make_policy("conv-mlp", mixed, demos.frame, 3, yaw_circle=True)
