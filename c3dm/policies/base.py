@@ -15,6 +15,12 @@ Interface (every registered policy):
 
 All policies read the same pixels: one affine sample of the cached high-resolution image
 (:func:`c3dm.context.sample_window`), the whole image for the baselines, a window for C3DM.
+
+The networks see the normalised action through :meth:`Policy.action_latent`: the identity by
+default; with ``yaw_circle`` each periodic dimension y (one period spans [-1, 1]) becomes the
+pair (cos pi y, sin pi y), so the two ends of a yaw's range are one point (``pose_dim`` 7,
+``action_dim`` 14). Off by default: on the synthetic validation images it did not lift yaw
+success and lowered position success (``docs/experiments/2026-12-15-synthetic-yaw``).
 """
 
 from __future__ import annotations
