@@ -35,8 +35,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 SPEC_VERSION = 1  # part of every key: bump when a stage's output changes meaning
 # part of a method's model, evaluation and run keys: bump when its training changes, so that
-# cached models and results of the old code are not reused (c3dm 2: t ~ u^0.5)
-METHOD_VERSIONS = {"c3dm": 2}
+# cached models and results of the old code are not reused (c3dm 2: t ~ u^0.5; 3: the chain
+# enters the encoder as image planes)
+METHOD_VERSIONS = {"c3dm": 3}
 
 # task -> what it has: a simulator (backend, observation), distractor sets
 TASKS: dict[str, dict[str, bool]] = {

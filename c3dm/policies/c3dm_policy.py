@@ -5,6 +5,14 @@ point (the pose's x, y). One encoder and one denoiser serve both chains: the den
 sees a one-hot chain id and a condition pose (zeros for the pick; the pick pose for the place,
 ground truth in training, the predicted pick at inference; in the global frame).
 
+``chain_input`` says where the chain id goes. ``planes`` (default): also into the encoder, as
+two constant image planes, so the view's embedding is the chain's own. With the id only at the
+denoiser (``onehot``) the chains swapped on about half of the synthetic validation images (94
+and 107 of 200 picks on the place target, seeds 0 and 1; position-only success 40 %): at the
+whole-image steps the embedding holds both targets and a diffusion model can fit "either
+target" as a two-mode posterior. Planes: 0 of 200 swapped, position-only 87.5 %, place 100 %.
+One denoiser per chain (``heads``) lost the pick chain (0.5 % position-only).
+
 Training (algorithm 1), per sample: t ~ t_power law, eps ~ N(0, I), the noisy pose
 a_t = q(a_t | a_0) (with or without drift), the fixation p = G pos(a_0), a jittered window
 around p of half-side s(t), the constrained context cut from the cached high-res image (zoom)
@@ -37,6 +45,7 @@ import dataclasses
 
 import torch
 import torch.nn.functional as F
+from torch import nn
 
 from c3dm import context as ctx
 from c3dm.diffusion import (
@@ -48,7 +57,7 @@ from c3dm.diffusion import (
     timestep_encoding,
 )
 from c3dm.frames import POSE_DIM
-from c3dm.nets import SkipMLP
+from c3dm.nets import Encoder, SkipMLP
 from c3dm.policies.base import BaseConfig, ConfigError, Policy
 
 CHAINS = ("pick", "place")
@@ -69,8 +78,10 @@ class C3DMConfig(BaseConfig):
     t_min: float = 0.05
     noise_samples: int = 1
     time_embed: int = 64
+    chain_input: str = "planes"
 
-    CHOICES = {"constrain": ("zoom", "mask"), "schedule": SCHEDULES}
+    CHOICES = {"constrain": ("zoom", "mask"), "schedule": SCHEDULES,
+               "chain_input": ("onehot", "planes", "heads")}
 
     def validate(self) -> None:
         super().validate()
@@ -93,7 +104,14 @@ class C3DMPolicy(Policy):
     def __init__(self, space, frame, cfg: C3DMConfig, in_ch):
         super().__init__(space, frame, cfg, in_ch)
         d = self.pose_dim
-        self.denoiser = SkipMLP(cfg.embed + d + cfg.time_embed + len(CHAINS) + d, d, cfg.hidden)
+        din = cfg.embed + d + cfg.time_embed + len(CHAINS) + d
+        if cfg.chain_input == "heads":
+            self.denoisers = nn.ModuleList(SkipMLP(din, d, cfg.hidden) for _ in CHAINS)
+        else:
+            self.denoiser = SkipMLP(din, d, cfg.hidden)
+        if cfg.chain_input == "planes":
+            self.encoder = Encoder(in_ch + len(CHAINS), frame.size, cfg.widths, cfg.hidden,
+                                   cfg.embed)
 
     # --- one denoiser evaluation ----------------------------------------------------------
     def _half(self, t: torch.Tensor) -> torch.Tensor:
@@ -117,8 +135,14 @@ class C3DMPolicy(Policy):
         if self.cfg.constrain == "zoom":
             a_in = torch.cat([ctx.xy_global_to_window(a_t[:, :2], g, c, half), a_t[:, 2:]], 1)
         onehot = F.one_hot(chain, len(CHAINS)).float()
+        if self.cfg.chain_input == "planes":
+            planes = onehot[:, :, None, None].expand(-1, -1, *img.shape[2:])
+            img = torch.cat([img, planes], 1)
         x = torch.cat([self.encoder(img), a_in, timestep_encoding(t, self.cfg.time_embed),
                        onehot, cond], 1)
+        if self.cfg.chain_input == "heads":
+            outs = torch.stack([net(x) for net in self.denoisers])
+            return outs[chain, torch.arange(x.shape[0])]
         return self.denoiser(x)
 
     # --- training ---------------------------------------------------------------------------

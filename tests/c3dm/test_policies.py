@@ -11,7 +11,8 @@ from c3dm.synthetic import make_demos
 
 TINY = {"widths": (8, 8, 8, 8), "hidden": 32, "embed": 32}
 VARIANTS = [("c3dm", {}), ("c3dm", {"drift": True}), ("c3dm", {"constrain": "mask"}),
-            ("c3dm", {"yaw_circle": True}), ("diffusion-policy", {}),
+            ("c3dm", {"yaw_circle": True}), ("c3dm", {"chain_input": "onehot"}),
+            ("c3dm", {"chain_input": "heads"}), ("diffusion-policy", {}),
             ("diffusion-policy", {"yaw_circle": True}), ("conv-mlp", {}),
             ("conv-mlp", {"yaw_circle": True}), ("ibc", {"negatives": 16, "samples": 64}),
             ("ibc", {"negatives": 16, "samples": 64, "yaw_circle": True})]
@@ -169,3 +170,23 @@ def test_periodic_yaw_as_a_point_on_the_circle(demos):
                         tuple([False] * 3 + [True] + [False] * 8))
     with pytest.raises(ConfigError, match="same periodic dimensions"):
         make_policy("conv-mlp", mixed, demos.frame, 3, yaw_circle=True)
+
+
+def test_chain_planes_reach_the_encoder(demos):
+    """``chain_input: planes``: the chain's one-hot enters the encoder as constant image planes,
+    so the same view gives the two chains different embeddings."""
+    policy = _make("c3dm", {"chain_input": "planes"}, demos)
+    assert policy.encoder.stem[0].in_channels == 3 + 2
+    seen = []
+    orig = policy.encoder.forward
+    policy.encoder.forward = lambda x: seen.append(x) or orig(x)
+    b = 2
+    img = torch.rand(b, 3, 32, 32)
+    args = (torch.zeros(b, 6), torch.full((b,), 0.5))
+    g, c, half = policy.g_from_a[0], torch.zeros(b, 2), torch.ones(b)
+    for k in (0, 1):
+        chain = torch.full((b,), k, dtype=torch.long)
+        policy._eps(img, *args, chain, torch.zeros(b, 6), g, c, half)
+    assert torch.equal(seen[0][:, :3], img) and torch.equal(seen[1][:, :3], img)
+    assert torch.all(seen[0][:, 3] == 1) and torch.all(seen[0][:, 4] == 0)
+    assert torch.all(seen[1][:, 3] == 0) and torch.all(seen[1][:, 4] == 1)
