@@ -10,7 +10,8 @@ tr = make_demos(range(30)); ev = make_demos(range(VALIDATION_SEED0, VALIDATION_S
 torch.manual_seed(seed)
 pol = make_policy(method, tr.space, tr.frame, 3, **settings)
 EMA = float(__import__("os").environ.get("EMA", "0.999"))
-st = train(pol, tr, steps, 32, 1e-3, seed, False, ema=EMA, log=lambda m: print(name, m, file=sys.stderr, flush=True))
+BATCH = int(__import__("os").environ.get("BATCH", "32"))
+st = train(pol, tr, steps, BATCH, 1e-3, seed, False, ema=EMA, log=lambda m: print(name, m, file=sys.stderr, flush=True))
 pred, ms = predict_all(pol, ev, 50, seed); s = score(ev.space, pred, ev.action)
 tp, _ = predict_all(pol, tr, 50, seed); s2 = score(tr.space, tp, tr.action)
 out = dict(name=name, success=float(s["success"].mean()), pos=float(s["pos_ok"].mean()), yaw=float(s["yaw_ok"].mean()),
