@@ -130,7 +130,8 @@ class Policy(nn.Module):
     def __init__(self, space: ActionSpace, frame: ImageFrame, cfg: BaseConfig, in_ch: int):
         super().__init__()
         self.space, self.frame, self.cfg, self.in_ch = space, frame, cfg, in_ch
-        self.encoder = Encoder(in_ch, frame.size, cfg.widths, cfg.hidden, cfg.embed)
+        self.encoder = Encoder(in_ch + self.extra_encoder_channels(cfg), frame.size, cfg.widths,
+                               cfg.hidden, cfg.embed)
         self.register_buffer("img_mean", torch.zeros(in_ch))
         self.register_buffer("img_std", torch.ones(in_ch))
         g = np.stack([action_xy_to_grid(space, frame, 0), action_xy_to_grid(space, frame, 6)])
@@ -155,6 +156,11 @@ class Policy(nn.Module):
         # when imgTreal is a similarity; we conjugate with world->grid to be exact in general
         w2g = action_xy_to_grid(space, frame, 0) @ np.linalg.inv(_denorm_matrix(space, 0))
         self.register_buffer("grid_from_world", torch.as_tensor(w2g, dtype=torch.float32))
+
+    @staticmethod
+    def extra_encoder_channels(cfg: BaseConfig) -> int:
+        """Input planes a policy adds to the image it encodes (C3DM: the chain id)."""
+        return 0
 
     # --- the action as the networks see it ----------------------------------------------
     def pose_latent(self, pose: torch.Tensor) -> torch.Tensor:

@@ -11,7 +11,8 @@ denoiser (``onehot``) the chains swapped on about half of the synthetic validati
 and 107 of 200 picks on the place target, seeds 0 and 1; position-only success 40 %): at the
 whole-image steps the embedding holds both targets and a diffusion model can fit "either
 target" as a two-mode posterior. Planes: 0 of 200 swapped, position-only 87.5 %, place 100 %.
-One denoiser per chain (``heads``) lost the pick chain (0.5 % position-only).
+One denoiser per chain, tried at commit 2b87248, lost the pick chain (0.5 % position-only)
+and was removed.
 
 Training (algorithm 1), per sample: t ~ t_power law, eps ~ N(0, I), the noisy pose
 a_t = q(a_t | a_0) (with or without drift), the fixation p = G pos(a_0), a jittered window
@@ -45,7 +46,6 @@ import dataclasses
 
 import torch
 import torch.nn.functional as F
-from torch import nn
 
 from c3dm import context as ctx
 from c3dm.diffusion import (
@@ -56,8 +56,7 @@ from c3dm.diffusion import (
     sample_train_times,
     timestep_encoding,
 )
-from c3dm.frames import POSE_DIM
-from c3dm.nets import Encoder, SkipMLP
+from c3dm.nets import SkipMLP
 from c3dm.policies.base import BaseConfig, ConfigError, Policy
 
 CHAINS = ("pick", "place")
@@ -81,7 +80,7 @@ class C3DMConfig(BaseConfig):
     chain_input: str = "planes"
 
     CHOICES = {"constrain": ("zoom", "mask"), "schedule": SCHEDULES,
-               "chain_input": ("onehot", "planes", "heads")}
+               "chain_input": ("onehot", "planes")}
 
     def validate(self) -> None:
         super().validate()
@@ -104,14 +103,11 @@ class C3DMPolicy(Policy):
     def __init__(self, space, frame, cfg: C3DMConfig, in_ch):
         super().__init__(space, frame, cfg, in_ch)
         d = self.pose_dim
-        din = cfg.embed + d + cfg.time_embed + len(CHAINS) + d
-        if cfg.chain_input == "heads":
-            self.denoisers = nn.ModuleList(SkipMLP(din, d, cfg.hidden) for _ in CHAINS)
-        else:
-            self.denoiser = SkipMLP(din, d, cfg.hidden)
-        if cfg.chain_input == "planes":
-            self.encoder = Encoder(in_ch + len(CHAINS), frame.size, cfg.widths, cfg.hidden,
-                                   cfg.embed)
+        self.denoiser = SkipMLP(cfg.embed + d + cfg.time_embed + len(CHAINS) + d, d, cfg.hidden)
+
+    @staticmethod
+    def extra_encoder_channels(cfg: C3DMConfig) -> int:
+        return len(CHAINS) if cfg.chain_input == "planes" else 0
 
     # --- one denoiser evaluation ----------------------------------------------------------
     def _half(self, t: torch.Tensor) -> torch.Tensor:
@@ -140,9 +136,6 @@ class C3DMPolicy(Policy):
             img = torch.cat([img, planes], 1)
         x = torch.cat([self.encoder(img), a_in, timestep_encoding(t, self.cfg.time_embed),
                        onehot, cond], 1)
-        if self.cfg.chain_input == "heads":
-            outs = torch.stack([net(x) for net in self.denoisers])
-            return outs[chain, torch.arange(x.shape[0])]
         return self.denoiser(x)
 
     # --- training ---------------------------------------------------------------------------
@@ -154,8 +147,7 @@ class C3DMPolicy(Policy):
         action, image_hr, background = action[idx], batch["image_hr"][idx], batch["background"][idx]
         rot = None if rot is None else rot[idx]
         chain = torch.randint(0, len(CHAINS), (n,), generator=generator)
-        poses = torch.stack([self.pose_latent(action[:, :POSE_DIM]),
-                             self.pose_latent(action[:, POSE_DIM:])], 1)
+        poses = self.action_latent(action).view(n, len(CHAINS), self.pose_dim)
         a0 = poses[torch.arange(n), chain]
         cond = torch.where(chain[:, None] == 1, poses[:, 0], torch.zeros_like(a0))
         t = sample_train_times(n, generator, self.cfg.t_power, self.cfg.t_min)
@@ -218,6 +210,6 @@ class C3DMPolicy(Policy):
                 trace[name][key] = ctx.grid_to_pixel(torch.as_tensor(trace[name][key]),
                                                      size).numpy()
             trace[name]["t"] = trace[name]["t"][:, 0]
-        action = self.to_world(torch.cat([self.pose_from_latent(p) for p in poses], 1))
+        action = self.to_world(self.action_from_latent(torch.cat(poses, 1)))
         return action, trace
 

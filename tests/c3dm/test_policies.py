@@ -12,7 +12,7 @@ from c3dm.synthetic import make_demos
 TINY = {"widths": (8, 8, 8, 8), "hidden": 32, "embed": 32}
 VARIANTS = [("c3dm", {}), ("c3dm", {"drift": True}), ("c3dm", {"constrain": "mask"}),
             ("c3dm", {"yaw_circle": True}), ("c3dm", {"chain_input": "onehot"}),
-            ("c3dm", {"chain_input": "heads"}), ("diffusion-policy", {}),
+            ("diffusion-policy", {}),
             ("diffusion-policy", {"yaw_circle": True}), ("conv-mlp", {}),
             ("conv-mlp", {"yaw_circle": True}), ("ibc", {"negatives": 16, "samples": 64}),
             ("ibc", {"negatives": 16, "samples": 64, "yaw_circle": True})]
