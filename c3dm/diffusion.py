@@ -83,16 +83,24 @@ def inference_times(steps: int) -> torch.Tensor:
 
 
 def sample_train_times(n: int, generator: torch.Generator | None, power: float = 1.0,
-                       t_min: float = 0.0) -> torch.Tensor:
-    """Training times t = t_min + (1 - t_min) u**power, u ~ U(0, 1).
+                       t_min: float = 0.0, small: float = 0.0,
+                       small_max: float = 0.3) -> torch.Tensor:
+    """Training times t = t_min + (1 - t_min) u**power, u ~ U(0, 1); with ``small`` > 0 that
+    share of the times is drawn from U(t_min, small_max) instead (a mixture).
 
     ``power = 1, t_min = 0`` is the paper's t ~ U(0, T). ``power = 2`` puts more samples at small
     t, where the window is tightest and the target's orientation is readable. ``t_min > 0``
-    keeps away from t -> 0, where the eps-MSE weighs an action error by 1 / sigma(t)^2 -> inf:
-    a few near-noise-free samples then dominate the gradient and the large-t steps, which must
-    find the target in the whole image, stop learning. Inference never visits t < 1/timesteps.
+    keeps away from t -> 0, where the eps-MSE weighs an action error by 1 / sigma(t)^2: a few
+    near-noise-free samples then dominate the gradient and the large-t steps, which must find
+    the target in the whole image, stop learning. Inference never visits t < 1/timesteps.
+    The mixture gives the last, small-window steps their own samples without taking the
+    large-t ones from the search.
     """
-    return t_min + (1.0 - t_min) * torch.rand(n, generator=generator).pow(power)
+    t = t_min + (1.0 - t_min) * torch.rand(n, generator=generator).pow(power)
+    if small > 0:
+        low = t_min + (small_max - t_min) * torch.rand(n, generator=generator)
+        t = torch.where(torch.rand(n, generator=generator) < small, low, t)
+    return t
 
 
 def timestep_encoding(t: torch.Tensor, size: int = 64) -> torch.Tensor:

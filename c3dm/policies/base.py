@@ -148,6 +148,7 @@ class Policy(nn.Module):
         src = [i for i in range(POSE_DIM) for _ in range(2 if i in self._circle else 1)]
         src = src + [i + POSE_DIM for i in src]
         self.register_buffer("latent_active", torch.as_tensor(space.active[src]))
+        self.latent_periodic = torch.as_tensor(per[src])
         lo, hi = np.asarray(space.low), np.asarray(space.high)
         self._yaw_dims = [i for i in (3, 9) if space.periodic[i]]
         self._yaw_period = {i: float(hi[i] - lo[i]) for i in self._yaw_dims}

@@ -38,6 +38,31 @@ more samples at small t, was worse still: 1 % vs 41 % position success on synthe
 validation images); floored at t_min = 0.05, because the eps-MSE weighs an action error by
 1 / sigma(t)^2: without the floor near-noise-free samples dominate the gradient and the
 large-t steps never learn (validation: 0 % -> 36 % position success at the same budget).
+
+The yaw's copy trap, and the settings against it (``docs/experiments/2026-12-16-yaw-noise``).
+At small t the noisy yaw is close to the answer, so a denoiser first leans on it; from there
+the gradient that would teach the encoder to read the yaw is scaled down by the weight on the
+noisy input and buried in noise that does not depend on the image, and in the quick budget
+the yaw was never read (synthetic success at chance). These settings are off by default (the
+simulated tasks keep version 3's behaviour until they are measured there) and on in the
+synthetic benchmark, together with ``yaw_circle``; chosen on its validation images:
+
+* ``yaw_noise`` K: the periodic (yaw) dimensions are noised with K sigma(t) instead of
+  sigma(t) (inference draws and re-noises them the same way), so the noisy yaw says less and
+  the image must say more. K = 3. Alone it lifted position-only success to 97.5-100 % (three
+  seeds), the yaw still at chance.
+* ``noise_draws`` M: noisy poses per constrained view. The window depends on a_0 and t, not
+  on the noise, so the M draws share one encoder pass (Diffusion Policy's 10 noise samples per
+  encoding are the same idea); more draws average out the image-independent noise in the
+  gradient. M = 8.
+* ``t_small``, ``t_small_max``: that share of the training times is drawn from
+  U(t_min, t_small_max), the range of the last inference steps, where the window is small
+  enough to read the orientation; the rest from the power law above, which keeps the large-t
+  samples that learn the search. 0.75 and 0.2: yaw success from chance to 61-69 %, and with
+  ``yaw_circle`` (the one-number yaw's cut at +-pi was read worst) to 92.5 % (seed 0).
+* ``yaw_weight``: the weight of the yaw's squared eps error (default 1). Weights 3 and 9 were
+  tried against the 1 / K^2 that ``yaw_noise`` puts on the yaw's a_0 error; 1 did best once
+  the small-t samples were there.
 """
 
 from __future__ import annotations
@@ -75,9 +100,14 @@ class C3DMConfig(BaseConfig):
     jitter_max: float = 0.9
     t_power: float = 0.5
     t_min: float = 0.05
+    t_small: float = 0.0
+    t_small_max: float = 0.3
     noise_samples: int = 1
+    noise_draws: int = 1
     time_embed: int = 64
     chain_input: str = "planes"
+    yaw_noise: float = 1.0
+    yaw_weight: float = 1.0
 
     CHOICES = {"constrain": ("zoom", "mask"), "schedule": SCHEDULES,
                "chain_input": ("onehot", "planes")}
@@ -86,11 +116,18 @@ class C3DMConfig(BaseConfig):
         super().validate()
         if not 0 <= self.t_min < 1:
             raise ConfigError(f"t_min={self.t_min!r} must be in [0, 1)")
+        if not 0 <= self.t_small <= 1:
+            raise ConfigError(f"t_small={self.t_small!r} must be in [0, 1]")
+        if self.t_small > 0 and not self.t_min < self.t_small_max <= 1:
+            raise ConfigError(f"t_small_max={self.t_small_max!r} must be in (t_min, 1]")
         for name in ("zoom_ratio", "mask_floor"):
             if not 0 < getattr(self, name) <= 1:
                 raise ConfigError(f"{name}={getattr(self, name)!r} must be in (0, 1]")
-        if self.timesteps < 1 or self.noise_samples < 1:
-            raise ConfigError("timesteps and noise_samples must be >= 1")
+        if self.timesteps < 1 or self.noise_samples < 1 or self.noise_draws < 1:
+            raise ConfigError("timesteps, noise_samples and noise_draws must be >= 1")
+        for name in ("yaw_noise", "yaw_weight"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name}={getattr(self, name)!r} must be > 0")
         if not 0 <= self.jitter_max < 1:
             raise ConfigError(f"jitter_max={self.jitter_max!r} must be in [0, 1) "
                               "(the fixation point must stay inside the window)")
@@ -104,6 +141,10 @@ class C3DMPolicy(Policy):
         super().__init__(space, frame, cfg, in_ch)
         d = self.pose_dim
         self.denoiser = SkipMLP(cfg.embed + d + cfg.time_embed + len(CHAINS) + d, d, cfg.hidden)
+        # the noise's scale per latent pose dimension: yaw_noise on the periodic (yaw) ones
+        per = self.latent_periodic[:d] | self.latent_periodic[d:]
+        self.noise_scale = torch.where(per, cfg.yaw_noise, 1.0)
+        self.loss_weight = torch.where(per, cfg.yaw_weight, 1.0)
 
     @staticmethod
     def extra_encoder_channels(cfg: C3DMConfig) -> int:
@@ -125,17 +166,20 @@ class C3DMPolicy(Policy):
                                  half)
         return self.normalise_image(img)
 
-    def _eps(self, img, a_t, t, chain, cond, g, c, half):
+    def _embed(self, img, chain):
+        """The view's embedding; with ``chain_input: planes`` the chain id enters as planes."""
+        if self.cfg.chain_input == "planes":
+            planes = F.one_hot(chain, len(CHAINS)).float()[:, :, None, None]
+            img = torch.cat([img, planes.expand(-1, -1, *img.shape[2:])], 1)
+        return self.encoder(img)
+
+    def _denoise(self, emb, a_t, t, chain, cond, g, c, half):
         """eps_theta in the global frame; the noisy pose goes in in the window's frame (zoom)."""
         a_in = a_t
         if self.cfg.constrain == "zoom":
             a_in = torch.cat([ctx.xy_global_to_window(a_t[:, :2], g, c, half), a_t[:, 2:]], 1)
-        onehot = F.one_hot(chain, len(CHAINS)).float()
-        if self.cfg.chain_input == "planes":
-            planes = onehot[:, :, None, None].expand(-1, -1, *img.shape[2:])
-            img = torch.cat([img, planes], 1)
-        x = torch.cat([self.encoder(img), a_in, timestep_encoding(t, self.cfg.time_embed),
-                       onehot, cond], 1)
+        x = torch.cat([emb, a_in, timestep_encoding(t, self.cfg.time_embed),
+                       F.one_hot(chain, len(CHAINS)).float(), cond], 1)
         return self.denoiser(x)
 
     # --- training ---------------------------------------------------------------------------
@@ -150,17 +194,25 @@ class C3DMPolicy(Policy):
         poses = self.action_latent(action).view(n, len(CHAINS), self.pose_dim)
         a0 = poses[torch.arange(n), chain]
         cond = torch.where(chain[:, None] == 1, poses[:, 0], torch.zeros_like(a0))
-        t = sample_train_times(n, generator, self.cfg.t_power, self.cfg.t_min)
-        eps = torch.randn(n, self.pose_dim, generator=generator)
-        a_t = add_noise(a0, eps, t, self.cfg.drift, self.cfg.schedule)
+        t = sample_train_times(n, generator, self.cfg.t_power, self.cfg.t_min, self.cfg.t_small,
+                               self.cfg.t_small_max)
         g = self.g_from_a[chain]
         p = ctx.affine(g, a0[:, :2])
         half = self._half(t)
         offset = ctx.jitter(t, half, self.cfg.jitter0, self.cfg.jitter1, generator,
                             self.cfg.jitter_max)
         c = ctx.window_centre(p, half, offset)
-        img = self._context(image_hr, background, c, half, rot)
-        return F.mse_loss(self._eps(img, a_t, t, chain, cond, g, c, half), eps)
+        emb = self._embed(self._context(image_hr, background, c, half, rot), chain)
+        # noise_draws noisy poses per view: the window depends on a_0 and t, not on the
+        # noise, so they share one encoder pass
+        m = self.cfg.noise_draws
+        rep = torch.arange(n).repeat(m)
+        eps = torch.randn(n * m, self.pose_dim, generator=generator)
+        a_t = add_noise(a0[rep], eps * self.noise_scale, t[rep], self.cfg.drift,
+                        self.cfg.schedule)
+        eps_hat = self._denoise(emb[rep], a_t, t[rep], chain[rep], cond[rep], g[rep], c[rep],
+                                half[rep])
+        return ((eps_hat - eps).pow(2) * self.loss_weight).mean()
 
     # --- inference --------------------------------------------------------------------------
     @torch.no_grad()
@@ -180,7 +232,7 @@ class C3DMPolicy(Policy):
             chain = torch.full((b,), k, dtype=torch.long)
             g = self.g_from_a[k]
             if self.cfg.drift:
-                a_t = torch.randn(b, d, generator=generator)
+                a_t = torch.randn(b, d, generator=generator) * self.noise_scale
             else:
                 a_t = torch.rand(b, d, generator=generator) * 2 - 1
             p = ctx.affine(g[None], a_t[:, :2].clamp(-1, 1))
@@ -191,16 +243,17 @@ class C3DMPolicy(Policy):
                 half = self._half(t)
                 c = ctx.window_centre(p, half)
                 img = self._context(image_hr, background, c, half, None)
-                eps_hat = self._eps(img, a_t, t, chain, cond, g, c, half)
+                eps_hat = self._denoise(self._embed(img, chain), a_t, t, chain, cond, g, c, half)
                 if views:
                     steps["view"].append(img * self.img_std[None, :, None, None]
                                          + self.img_mean[None, :, None, None])
-                a0 = predict_a0(a_t, eps_hat, t, self.cfg.drift, self.cfg.schedule)
+                a0 = predict_a0(a_t, eps_hat * self.noise_scale, t, self.cfg.drift,
+                                self.cfg.schedule)
                 for key, val in (("t", t[:1]), ("fixation_px", p), ("window_centre_px", c),
                                  ("window_half", half), ("a_t", a_t), ("a0_hat", a0)):
                     steps[key].append(val)
                 p = ctx.affine(g[None], a0[:, :2])
-                noise = torch.randn(b, d, generator=generator)
+                noise = torch.randn(b, d, generator=generator) * self.noise_scale
                 a_t = add_noise(a0, noise, t_next, self.cfg.drift, self.cfg.schedule)
             poses.append(a0)
             cond = a0

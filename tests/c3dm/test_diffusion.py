@@ -86,6 +86,13 @@ def test_inference_times_and_training_times():
     floored = D.sample_train_times(100_000, gen, 2.0, t_min=0.05)
     assert float(floored.min()) >= 0.05 and float(floored.max()) <= 1.0
     assert float(floored.mean()) == pytest.approx(0.05 + 0.95 / 3, abs=0.01)
+    # the mixture: a share `small` from U(t_min, small_max), the rest from the power law
+    mix = D.sample_train_times(100_000, gen, 0.5, 0.05, small=0.4, small_max=0.3)
+    assert float(mix.min()) >= 0.05 and float(mix.max()) <= 1.0
+    below = float((mix < 0.3).float().mean())  # u^0.5 law: P(t < 0.3) = (0.25 / 0.95)^2
+    assert below == pytest.approx(0.4 + 0.6 * (0.25 / 0.95) ** 2, abs=0.01)
+    assert float(mix.mean()) == pytest.approx(0.4 * 0.175 + 0.6 * (0.05 + 0.95 * 2 / 3),
+                                              abs=0.01)
 
 
 def test_timestep_encoding_shape():

@@ -12,6 +12,9 @@ from c3dm.synthetic import make_demos
 TINY = {"widths": (8, 8, 8, 8), "hidden": 32, "embed": 32}
 VARIANTS = [("c3dm", {}), ("c3dm", {"drift": True}), ("c3dm", {"constrain": "mask"}),
             ("c3dm", {"yaw_circle": True}), ("c3dm", {"chain_input": "onehot"}),
+            ("c3dm", {"yaw_noise": 1.0, "noise_draws": 1}),
+            ("c3dm", {"yaw_noise": 3.0, "noise_draws": 4, "drift": True, "yaw_weight": 3.0,
+                      "t_small": 0.75, "t_small_max": 0.2}),
             ("diffusion-policy", {}),
             ("diffusion-policy", {"yaw_circle": True}), ("conv-mlp", {}),
             ("conv-mlp", {"yaw_circle": True}), ("ibc", {"negatives": 16, "samples": 64}),
@@ -74,24 +77,32 @@ def test_config_errors_name_the_bad_value_and_the_valid_ones(demos):
         make_policy("c3dm", demos.space, demos.frame, 3, drift="yes")
     with pytest.raises(ConfigError, match="jitter_max"):
         make_policy("c3dm", demos.space, demos.frame, 3, jitter_max=1.0)
+    with pytest.raises(ConfigError, match="yaw_noise=0"):
+        make_policy("c3dm", demos.space, demos.frame, 3, yaw_noise=0)
+    with pytest.raises(ConfigError, match="noise_draws"):
+        make_policy("c3dm", demos.space, demos.frame, 3, noise_draws=0)
 
 
-@pytest.mark.parametrize("drift,circle", [(False, False), (True, False), (False, True)])
+@pytest.mark.parametrize("drift,circle,yaw_noise", [(False, False, 1.0), (True, False, 1.0),
+                                                    (False, True, 1.0), (False, False, 3.0),
+                                                    (True, True, 3.0)])
 @pytest.mark.parametrize("constrain", ["zoom", "mask"])
-def test_fddp_with_oracle_denoiser_converges_to_target(drift, circle, constrain, demos):
+def test_fddp_with_oracle_denoiser_converges_to_target(drift, circle, yaw_noise, constrain,
+                                                       demos):
     """Algorithm 2 with an eps_theta that returns the true noise lands on the demonstration
-    (also with the yaw as a point on the circle)."""
+    (also with the yaw as a point on the circle, and with the yaw's noise scaled)."""
     policy = _make("c3dm", {"drift": drift, "constrain": constrain, "timesteps": 10,
-                            "yaw_circle": circle}, demos)
+                            "yaw_circle": circle, "yaw_noise": yaw_noise}, demos)
     target = torch.as_tensor(demos.space.normalize(demos.action[:4]), dtype=torch.float32)
 
-    def oracle(img, a_t, t, chain, cond, g, c, half):
+    def oracle(emb, a_t, t, chain, cond, g, c, half):
         a0 = torch.where(chain[:, None] == 0, policy.pose_latent(target[:, :6]),
                          policy.pose_latent(target[:, 6:]))
         ab = D.alpha_bar(t)[:, None]
-        return (a_t - (ab.sqrt() if drift else 1.0) * a0) / (1 - ab).sqrt()
+        return (a_t - (ab.sqrt() if drift else 1.0) * a0) / ((1 - ab).sqrt()
+                                                              * policy.noise_scale)
 
-    policy._eps = oracle
+    policy._denoise = oracle
     action, trace = policy.predict({"image": demos.image[:4], "image_hr": demos.image_hr[:4]},
                                    generator=torch.Generator().manual_seed(0))
     assert np.allclose(action, demos.action[:4], atol=1e-4)
@@ -127,9 +138,9 @@ def test_window_frame_is_what_the_denoiser_sees(demos):
     g = policy.g_from_a[0]
     c = torch.tensor([[0.5, 0.5]]).repeat(b, 1)
     half = torch.full((b,), 0.25)
-    img = torch.zeros(b, 3, 32, 32)
-    policy._eps(img, a_t, torch.full((b,), 0.3), torch.zeros(b, dtype=torch.long),
-                torch.zeros(b, 6), g, c, half)
+    emb = torch.zeros(b, policy.cfg.embed)
+    policy._denoise(emb, a_t, torch.full((b,), 0.3), torch.zeros(b, dtype=torch.long),
+                    torch.zeros(b, 6), g, c, half)
     a_in = seen["x"][:, policy.cfg.embed:policy.cfg.embed + 6]
     # grid of (0.5, -0.5) is (0.5, 0.5): the window's centre, so the window frame's origin
     assert torch.allclose(a_in[:, :2], torch.zeros(b, 2), atol=1e-6)
@@ -182,11 +193,57 @@ def test_chain_planes_reach_the_encoder(demos):
     policy.encoder.forward = lambda x: seen.append(x) or orig(x)
     b = 2
     img = torch.rand(b, 3, 32, 32)
-    args = (torch.zeros(b, 6), torch.full((b,), 0.5))
-    g, c, half = policy.g_from_a[0], torch.zeros(b, 2), torch.ones(b)
     for k in (0, 1):
-        chain = torch.full((b,), k, dtype=torch.long)
-        policy._eps(img, *args, chain, torch.zeros(b, 6), g, c, half)
+        policy._embed(img, torch.full((b,), k, dtype=torch.long))
     assert torch.equal(seen[0][:, :3], img) and torch.equal(seen[1][:, :3], img)
     assert torch.all(seen[0][:, 3] == 1) and torch.all(seen[0][:, 4] == 0)
     assert torch.all(seen[1][:, 3] == 0) and torch.all(seen[1][:, 4] == 1)
+
+
+@pytest.mark.parametrize("circle", [False, True])
+def test_yaw_noise_scales_the_noise_of_the_yaw_only(circle, demos):
+    """``yaw_noise`` K: the periodic (yaw) latent dimensions are noised with K sigma(t), the
+    others with sigma(t), and the training target is still the unit noise."""
+    policy = _make("c3dm", {"yaw_noise": 3.0, "yaw_circle": circle, "t_min": 0.5,
+                            "t_power": 1.0, "rotate_aug": False}, demos)
+    yaw = [3, 4] if circle else [3]
+    expected = torch.ones(policy.pose_dim)
+    expected[yaw] = 3.0
+    assert torch.equal(policy.noise_scale, expected)
+    seen = {}
+    orig = policy.denoiser.forward
+    policy.denoiser.forward = lambda x: seen.setdefault("x", x) is None or orig(x)
+    n = 4000
+    batch = DemoTensors(demos).batch(torch.zeros(n, dtype=torch.long))
+    torch.manual_seed(0)
+    with torch.no_grad():
+        policy.compute_loss(batch, torch.Generator().manual_seed(1))
+    e = policy.cfg.embed
+    a_in = seen["x"][:, e:e + policy.pose_dim]  # x, y in the window's frame; the rest global
+    t = torch.as_tensor(0.75)  # t ~ U(0.5, 1): E[sigma^2] = E[t] (linear schedule)
+    a0 = policy.pose_latent(batch["action"][:1, :6])[0]
+    var = (a_in[:, 2:] - a0[2:]).pow(2).mean(0)
+    sig2 = float(1 - D.alpha_bar(t))
+    for k in range(2, policy.pose_dim):
+        want = sig2 * (9.0 if k in yaw else 1.0)
+        assert abs(float(var[k - 2]) / want - 1) < 0.1, (k, float(var[k - 2]), want)
+
+
+def test_noise_draws_share_one_encoder_pass_per_view(demos):
+    """``noise_draws`` M: each constrained view is encoded once and denoised with M noises."""
+    policy = _make("c3dm", {"noise_draws": 5}, demos)
+    rows = {"encoder": 0, "denoiser": 0}
+
+    def counted(name, forward):
+        def wrapper(x):
+            rows[name] += len(x)
+            return forward(x)
+        return wrapper
+
+    policy.encoder.forward = counted("encoder", policy.encoder.forward)
+    policy.denoiser.forward = counted("denoiser", policy.denoiser.forward)
+    batch = DemoTensors(demos).batch(torch.arange(len(demos)))
+    loss = policy.compute_loss(batch, torch.Generator().manual_seed(0))
+    loss.backward()
+    assert rows == {"encoder": len(demos), "denoiser": 5 * len(demos)}
+    assert policy.encoder.stem[0].weight.grad is not None
