@@ -14,25 +14,17 @@ import statistics
 import sys
 import time
 
-# Every method sees the yaw as (cos, sin) (``yaw_circle``): one representation for all, and
-# without it the images whose yaw lies near the +-pi cut are the ones C3DM reads worst.
-COMMON = {"yaw_circle": True}
-# C3DM's settings for this task, chosen on the validation images (seeds 0, 1, 2;
-# docs/experiments/2026-12-16-yaw-noise): the yaw noised 3x as much as the position, so the
-# noisy yaw no longer answers for the image; 8 noise draws per encoded view (Diffusion
-# Policy's 10 per encoding are the same idea); three quarters of the training times drawn
-# from the last inference steps' range U(0.05, 0.2), where the yaw is readable. The library's
-# defaults, which the simulated tasks use, are unchanged: not measured there yet.
-SYNTHETIC_C3DM = {**COMMON, "yaw_noise": 3.0, "noise_draws": 8, "t_small": 0.75,
-                  "t_small_max": 0.2}
+# The synthetic task's own settings (c3dm.spec.TASK_POLICY_SETTINGS, the same ones its runs
+# through the coordinator get): every method sees the yaw as (cos, sin); C3DM's yaw noised 3x,
+# 8 noise draws per encoded view, three quarters of the training times from U(0.05, 0.2).
 VARIANTS = {
-    "c3dm": ("c3dm", SYNTHETIC_C3DM),
-    "c3dm-drift": ("c3dm", {**SYNTHETIC_C3DM, "drift": True}),
-    "c3dm-mask": ("c3dm", {**SYNTHETIC_C3DM, "constrain": "mask"}),
-    "c3dm-mask-drift": ("c3dm", {**SYNTHETIC_C3DM, "constrain": "mask", "drift": True}),
-    "diffusion-policy": ("diffusion-policy", COMMON),
-    "conv-mlp": ("conv-mlp", COMMON),
-    "ibc": ("ibc", COMMON),
+    "c3dm": ("c3dm", {}),
+    "c3dm-drift": ("c3dm", {"drift": True}),
+    "c3dm-mask": ("c3dm", {"constrain": "mask"}),
+    "c3dm-mask-drift": ("c3dm", {"constrain": "mask", "drift": True}),
+    "diffusion-policy": ("diffusion-policy", {}),
+    "conv-mlp": ("conv-mlp", {}),
+    "ibc": ("ibc", {}),
 }
 QUICK = ("c3dm", "c3dm-drift", "diffusion-policy")
 FULL = ("c3dm", "c3dm-drift", "c3dm-mask", "diffusion-policy", "conv-mlp", "ibc")
@@ -89,12 +81,13 @@ def run_method(variant: str, train_set, eval_set, steps: int, batch: int, lr: fl
     import torch
 
     from c3dm.policies import make_policy
+    from c3dm.spec import task_policy_settings
     from c3dm.synthetic import WORKSPACE_SIDE, score
     from c3dm.train import predict_all, train
 
     torch.manual_seed(seed)
-    name, settings = VARIANTS[variant]
-    settings = dict(settings)
+    name, own = VARIANTS[variant]
+    settings = {**task_policy_settings("synthetic", name), **own}
     if name in ("c3dm", "diffusion-policy"):
         settings["timesteps"] = timesteps
     policy = make_policy(name, train_set.space, train_set.frame, train_set.image.shape[-1],
@@ -165,6 +158,7 @@ def run(args) -> int:
     import os
     import signal
 
+    from c3dm.spec import task_policy_settings
     from c3dm.synthetic import EVAL_SEED0, VALIDATION_SEED0
 
     methods = args.methods or (QUICK if args.quick else FULL)
@@ -206,7 +200,8 @@ def run(args) -> int:
             "batch": args.batch, "lr": args.lr, "timesteps": args.timesteps, "size": args.size,
             "seeds": args.seeds, "threads_per_run": threads, "workers": workers,
             "eval_seed0": seed0,
-            "settings": {v: VARIANTS[v][1] for v in methods},
+            "settings": {v: {**task_policy_settings("synthetic", VARIANTS[v][0]),
+                             **VARIANTS[v][1]} for v in methods},
             "wall_seconds": time.perf_counter() - t_start,
             "success_def": "pick position error <= 2% of workspace side and yaw error <= 15 deg"}
     if args.json:

@@ -70,6 +70,26 @@ COMMON_DEFAULTS: dict[str, Any] = {
     "eval_split": "test",
 }
 
+# Policy settings a task brings with it besides the spec's fields, by method; they are part of
+# the model's and the run's key. The synthetic task's were chosen on its validation images
+# against the yaw's copy trap (README, method section; docs/experiments/2026-12-16-yaw-noise);
+# every method there sees the yaw as (cos, sin).
+TASK_POLICY_SETTINGS: dict[str, dict[str, dict[str, Any]]] = {
+    "synthetic": {
+        "c3dm": {"yaw_circle": True, "yaw_noise": 3.0, "noise_draws": 8, "t_small": 0.75,
+                 "t_small_max": 0.2},
+        "diffusion-policy": {"yaw_circle": True},
+        "conv-mlp": {"yaw_circle": True},
+        "ibc": {"yaw_circle": True},
+    },
+}
+
+
+def task_policy_settings(task: str | None, method: str | None) -> dict[str, Any]:
+    """The settings ``task`` gives ``method``'s policy (a copy; empty for most tasks)."""
+    return dict(TASK_POLICY_SETTINGS.get(task or "", {}).get(method or "", {}))
+
+
 DEMO_FIELDS = ("task", "backend", "demos", "seed", "distractors", "image_size")
 MODEL_FIELDS = DEMO_FIELDS + (
     "observation", "method", "constrain", "drift", "epochs", "batch_size", "lr",
@@ -213,6 +233,9 @@ def _hash(kind: str, obj: dict) -> str:
     fields = dict(obj)
     if kind != "demos" and METHOD_VERSIONS.get(fields.get("method"), 1) != 1:
         fields["method_version"] = METHOD_VERSIONS[fields["method"]]
+    settings = task_policy_settings(fields.get("task"), fields.get("method"))
+    if kind != "demos" and settings:
+        fields["policy_settings"] = settings
     payload = canonical_json({"kind": kind, "version": SPEC_VERSION, "fields": fields})
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 

@@ -42,9 +42,10 @@ def _rgb(img: np.ndarray) -> np.ndarray:
 
 
 def _action_px(frame, space, action_n: np.ndarray, off: int, hr: bool) -> np.ndarray:
-    """Normalised poses ``(..., 6)`` -> their x-y in image pixels."""
+    """Latent poses ``(..., pose_dim)`` (x, y first, see ``Policy.pose_latent``) -> their x-y in
+    image pixels."""
     full = np.zeros(action_n.shape[:-1] + (12,))
-    full[..., off:off + 6] = action_n
+    full[..., off:off + 2] = action_n[..., :2]
     world = space.denormalize(full.reshape(-1, 12))[:, off:off + 2]
     return frame.world_to_pixel(world, hr=hr).reshape(action_n.shape[:-1] + (2,))
 

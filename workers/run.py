@@ -179,9 +179,13 @@ def _demos(r: dict, key: str, cache: Cache, log: RunLog):
 
 
 def policy_settings(r: dict) -> dict:
-    """The policy config of a resolved spec (inference-only fields stay out)."""
+    """The policy config of a resolved spec (inference-only fields stay out), on top of the
+    settings its task brings (:data:`c3dm.spec.TASK_POLICY_SETTINGS`)."""
+    from c3dm.spec import task_policy_settings
+
     w = r["encoder_width"]
-    settings: dict = {"widths": (w, 2 * w, 4 * w, 8 * w)}
+    settings = task_policy_settings(r["task"], r["method"])
+    settings["widths"] = (w, 2 * w, 4 * w, 8 * w)
     if r["method"] == "c3dm":
         settings.update(constrain=r["constrain"], drift=r["drift"])
         if r["zoom_ratio"] is not None:  # null for the mask variant

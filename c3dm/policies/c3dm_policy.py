@@ -44,8 +44,9 @@ At small t the noisy yaw is close to the answer, so a denoiser first leans on it
 the gradient that would teach the encoder to read the yaw is scaled down by the weight on the
 noisy input and buried in noise that does not depend on the image, and in the quick budget
 the yaw was never read (synthetic success at chance). These settings are off by default (the
-simulated tasks keep version 3's behaviour until they are measured there) and on in the
-synthetic benchmark, together with ``yaw_circle``; chosen on its validation images:
+simulated tasks keep version 3's behaviour until they are measured there) and on for the
+synthetic task (``c3dm.spec.TASK_POLICY_SETTINGS``), together with ``yaw_circle``; chosen on
+its validation images:
 
 * ``yaw_noise`` K: the periodic (yaw) dimensions are noised with K sigma(t) instead of
   sigma(t) (inference draws and re-noises them the same way), so the noisy yaw says less and

@@ -133,3 +133,26 @@ def test_a_method_version_bump_changes_that_methods_keys_only(monkeypatch):
     assert after[1] == before[1]  # Diffusion Policy's cache stays valid
     assert after[0]["demos"] == before[0]["demos"]  # so do the demonstrations
     assert after[0]["model"] != before[0]["model"] and after[2] != before[2]
+
+
+def test_a_tasks_policy_settings_are_in_its_keys_and_reach_the_policy(monkeypatch):
+    """The synthetic task's own policy settings (``TASK_POLICY_SETTINGS``) are part of its
+    model and run keys (not its demonstrations'), leave other tasks' keys alone, and are what
+    the worker builds the policy with."""
+    import c3dm.spec as spec
+    from workers.run import policy_settings
+
+    syn = resolve({"task": "synthetic", "method": "c3dm"})
+    sim = resolve({"task": "place-red-in-green", "method": "c3dm"})
+    built = policy_settings(syn)
+    assert built["yaw_noise"] == 3.0 and built["noise_draws"] == 8 and built["yaw_circle"]
+    assert "yaw_noise" not in policy_settings(sim)
+    assert policy_settings(resolve({"task": "synthetic", "method": "ibc"}))["yaw_circle"]
+    before = stage_keys(syn), stage_keys(sim), run_key(syn)
+    changed = {**spec.TASK_POLICY_SETTINGS["synthetic"]["c3dm"], "noise_draws": 4}
+    monkeypatch.setitem(spec.TASK_POLICY_SETTINGS["synthetic"], "c3dm", changed)
+    after = stage_keys(syn), stage_keys(sim), run_key(syn)
+    assert after[1] == before[1]
+    assert after[0]["demos"] == before[0]["demos"]
+    assert after[0]["model"] != before[0]["model"] and after[2] != before[2]
+    assert policy_settings(syn)["noise_draws"] == 4
