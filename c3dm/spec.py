@@ -77,7 +77,7 @@ COMMON_DEFAULTS: dict[str, Any] = {
 TASK_POLICY_SETTINGS: dict[str, dict[str, dict[str, Any]]] = {
     "synthetic": {
         "c3dm": {"yaw_circle": True, "yaw_noise": 3.0, "noise_draws": 8, "t_small": 0.75,
-                 "t_small_max": 0.2},
+                 "t_small_max": 0.2, "jitter0": 0.2},
         "diffusion-policy": {"yaw_circle": True},
         "conv-mlp": {"yaw_circle": True},
         "ibc": {"yaw_circle": True},

@@ -61,6 +61,9 @@ its validation images:
   enough to read the orientation; the rest from the power law above, which keeps the large-t
   samples that learn the search. 0.75 and 0.2: yaw success from chance to 61-69 %, and with
   ``yaw_circle`` (the one-number yaw's cut at +-pi was read worst) to 92.5 % (seed 0).
+* ``jitter0`` = 0.2 (default 0.1): the misses left were picks a few pixels off; the t = 0.1
+  window is centred on the t = 0.2 estimate, whose error exceeded the training jitter there.
+  Validation success seeds 0 / 2: 92.5 / 75.5 % -> 93 / 92 %.
 * ``yaw_weight``: the weight of the yaw's squared eps error (default 1). Weights 3 and 9 were
   tried against the 1 / K^2 that ``yaw_noise`` puts on the yaw's a_0 error; 1 did best once
   the small-t samples were there.
