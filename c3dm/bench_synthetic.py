@@ -14,9 +14,8 @@ import statistics
 import sys
 import time
 
-# The synthetic task's own settings (c3dm.spec.TASK_POLICY_SETTINGS, the same ones its runs
-# through the coordinator get): every method sees the yaw as (cos, sin); C3DM's yaw noised 3x,
-# 8 noise draws per encoded view, three quarters of the training times from U(0.05, 0.2).
+# Each variant's own settings, on top of the synthetic task's (c3dm.spec.TASK_POLICY_SETTINGS,
+# the same ones its runs through the coordinator get): see variant_settings.
 VARIANTS = {
     "c3dm": ("c3dm", {}),
     "c3dm-drift": ("c3dm", {"drift": True}),
@@ -29,6 +28,14 @@ VARIANTS = {
 QUICK = ("c3dm", "c3dm-drift", "diffusion-policy")
 FULL = ("c3dm", "c3dm-drift", "c3dm-mask", "diffusion-policy", "conv-mlp", "ibc")
 QUICK_STEPS, FULL_STEPS = 1500, 1500
+
+
+def variant_settings(variant: str) -> dict:
+    """The policy settings a variant trains with: the synthetic task's, then its own."""
+    from c3dm.spec import task_policy_settings
+
+    name, own = VARIANTS[variant]
+    return {**task_policy_settings("synthetic", name), **own}
 
 
 def register(commands, bench) -> None:
@@ -81,13 +88,12 @@ def run_method(variant: str, train_set, eval_set, steps: int, batch: int, lr: fl
     import torch
 
     from c3dm.policies import make_policy
-    from c3dm.spec import task_policy_settings
     from c3dm.synthetic import WORKSPACE_SIDE, score
     from c3dm.train import predict_all, train
 
     torch.manual_seed(seed)
-    name, own = VARIANTS[variant]
-    settings = {**task_policy_settings("synthetic", name), **own}
+    name = VARIANTS[variant][0]
+    settings = variant_settings(variant)
     if name in ("c3dm", "diffusion-policy"):
         settings["timesteps"] = timesteps
     policy = make_policy(name, train_set.space, train_set.frame, train_set.image.shape[-1],
@@ -158,7 +164,6 @@ def run(args) -> int:
     import os
     import signal
 
-    from c3dm.spec import task_policy_settings
     from c3dm.synthetic import EVAL_SEED0, VALIDATION_SEED0
 
     methods = args.methods or (QUICK if args.quick else FULL)
@@ -200,8 +205,7 @@ def run(args) -> int:
             "batch": args.batch, "lr": args.lr, "timesteps": args.timesteps, "size": args.size,
             "seeds": args.seeds, "threads_per_run": threads, "workers": workers,
             "eval_seed0": seed0,
-            "settings": {v: {**task_policy_settings("synthetic", VARIANTS[v][0]),
-                             **VARIANTS[v][1]} for v in methods},
+            "settings": {v: variant_settings(v) for v in methods},
             "wall_seconds": time.perf_counter() - t_start,
             "success_def": "pick position error <= 2% of workspace side and yaw error <= 15 deg"}
     if args.json:

@@ -231,11 +231,12 @@ def canonical_json(obj: dict) -> str:
 
 def _hash(kind: str, obj: dict) -> str:
     fields = dict(obj)
-    if kind != "demos" and METHOD_VERSIONS.get(fields.get("method"), 1) != 1:
-        fields["method_version"] = METHOD_VERSIONS[fields["method"]]
-    settings = task_policy_settings(fields.get("task"), fields.get("method"))
-    if kind != "demos" and settings:
-        fields["policy_settings"] = settings
+    if kind != "demos":
+        if METHOD_VERSIONS.get(fields.get("method"), 1) != 1:
+            fields["method_version"] = METHOD_VERSIONS[fields["method"]]
+        settings = task_policy_settings(fields.get("task"), fields.get("method"))
+        if settings:
+            fields["policy_settings"] = settings
     payload = canonical_json({"kind": kind, "version": SPEC_VERSION, "fields": fields})
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 

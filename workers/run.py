@@ -40,7 +40,7 @@ import traceback
 from collections.abc import Callable
 from pathlib import Path
 
-from c3dm.spec import resolve, run_key, stage_keys
+from c3dm.spec import resolve, run_key, stage_keys, task_policy_settings
 from workers.cache import Cache, atomic_json, atomic_write, link_or_copy
 
 DEMO_SEED_STRIDE = 10**6
@@ -181,8 +181,6 @@ def _demos(r: dict, key: str, cache: Cache, log: RunLog):
 def policy_settings(r: dict) -> dict:
     """The policy config of a resolved spec (inference-only fields stay out), on top of the
     settings its task brings (:data:`c3dm.spec.TASK_POLICY_SETTINGS`)."""
-    from c3dm.spec import task_policy_settings
-
     w = r["encoder_width"]
     settings = task_policy_settings(r["task"], r["method"])
     settings["widths"] = (w, 2 * w, 4 * w, 8 * w)
