@@ -205,7 +205,8 @@ def _combinations(spec: SweepSpec):
     """Yield ``(data, origin)``: each partial spec and, per field, where its value came from."""
     axes = list(spec.grid)
     seeds = spec.seeds if spec.seeds is not None else [None]
-    n = 1
+    # a sweep of includes only has no grid cell of its own: the base is what they start from
+    n = 0 if (spec.include and not spec.grid) else 1
     for values in spec.grid.values():
         n *= len(values)
     total = n * len(seeds) + len(spec.include) * len(seeds)
@@ -213,7 +214,7 @@ def _combinations(spec: SweepSpec):
         raise ApiError(422, "sweep_too_large", f"the sweep expands to {total} combinations; "
                        f"the limit is {MAX_RUNS}",
                        [{"path": "grid", "message": f"{total} combinations > {MAX_RUNS}"}])
-    for idx in itertools.product(*(range(len(spec.grid[a])) for a in axes)):
+    for idx in itertools.product(*(range(len(spec.grid[a])) for a in axes)) if n else ():
         combo = {a: spec.grid[a][i] for a, i in zip(axes, idx, strict=True)}
         for s_i, seed in enumerate(seeds):
             data = _lay(spec.base, {a: v for a, v in combo.items()

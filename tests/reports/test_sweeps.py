@@ -58,3 +58,18 @@ def test_report_hints_are_checked_by_the_coordinator_not_restated_here():
     with pytest.raises(ApiError) as bad:
         expand({**base, "report": {"x": "nope", "paper": "no-such-table"}})
     assert {d["path"] for d in bad.value.details} == {"report.x", "report.paper"}
+
+
+def test_a_sweep_of_includes_only_runs_exactly_its_includes():
+    """Without ``grid``, ``base`` is what the includes start from, not a run of its own; with
+    a grid, the includes are added to its combinations."""
+    inc = [{"task": "synthetic", "demos": 4}, {"task": "synthetic", "demos": 8}]
+    only = {"name": "inc", "base": {"epochs": 5}, "include": inc, "seeds": [0, 1]}
+    assert sorted((r["demos"], r["seed"]) for r in expand(only)) == [(4, 0), (4, 1), (8, 0), (8, 1)]
+    both = {**only, "base": {"task": "synthetic", "epochs": 5}, "grid": {"demos": [2]}}
+    assert sorted(r["demos"] for r in expand(both)) == [2, 2, 4, 4, 8, 8]
+
+
+@pytest.mark.parametrize(("name", "runs"), [("baselines-study", 15), ("c3dm-ladder", 78)])
+def test_study_sweeps_expand_to_their_planned_runs(name, runs):
+    assert len(expand(json.loads((ROOT / f"{name}.json").read_text()))) == runs
