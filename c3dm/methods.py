@@ -26,11 +26,12 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
 METHOD_PATH_ENV = "C3DM_METHOD_PATH"
+KEYLESS = "keyless_default"  # a setting's marker: see PolicySettings.keyless_defaults
 _REGISTRY: dict[str, Method] = {}
 _LOADED: set[str] = set()
 _SCANNED: set[str] = set()  # the C3DM_METHOD_PATH values already discovered
@@ -53,6 +54,18 @@ class PolicySettings(BaseModel):
     supersample: int = Field(2, ge=1, le=8, description="samples per output pixel, per axis")
     yaw_circle: bool = Field(False, description="every network sees a periodic yaw as "
                              "(cos, sin)")
+    precision: Literal["fp32", "bf16"] = Field(
+        "fp32", description="the image networks' convolutions: fp32, or bfloat16 by autocast "
+        "(about 1.5x faster training on CPUs with AMX / AVX-512 BF16); the rest stays fp32",
+        json_schema_extra={KEYLESS: True})
+
+    @classmethod
+    def keyless_defaults(cls) -> dict[str, Any]:
+        """Settings added after results were recorded, with the default that computes what
+        was computed before they existed: at that default a key leaves them out, so earlier
+        results keep their keys (:func:`c3dm.spec.run_key`)."""
+        return {name: f.default for name, f in cls.model_fields.items()
+                if (f.json_schema_extra or {}).get(KEYLESS)}
 
     @property
     def widths(self) -> tuple[int, ...]:

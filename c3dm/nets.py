@@ -5,6 +5,9 @@
   stride-2 3x3 stem without max-pool (inputs are small: 64-96 px); the last feature map is
   flattened (not pooled, so position survives) and passed through an MLP with two hidden
   layers. Default widths 16-32-64-128 train at a few hundred images/s on 2 CPU cores.
+  ``bf16 = True`` (the ``precision: bf16`` setting) runs the convolutional stages under
+  bfloat16 autocast (oneDNN's AMX / AVX-512 BF16 kernels) and returns fp32 features; the MLP
+  stays fp32.
 * :class:`SkipMLP`: 4 fully connected layers with ReLU, each hidden layer also seeing the
   input (skip connections), used as the denoiser eps_theta and the other heads.
 """
@@ -53,9 +56,19 @@ class Encoder(nn.Module):
             flat = self.blocks(self.stem(torch.zeros(1, in_ch, size, size))).numel()
         self.mlp = nn.Sequential(nn.Flatten(), nn.Linear(flat, hidden), nn.ReLU(),
                                  nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, embed))
+        self.bf16 = False
+
+    def autocast(self):
+        """The convolutions' arithmetic: bfloat16 autocast when ``bf16``, else a no-op."""
+        return torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16)
+
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        """The last stage's feature map, fp32."""
+        with self.autocast():
+            return self.blocks(self.stem(x)).float()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.mlp(self.blocks(self.stem(x)))
+        return self.mlp(self.features(x))
 
 
 class SkipMLP(nn.Module):

@@ -275,7 +275,12 @@ def canonical_json(obj: dict) -> str:
 def _hash(kind: str, obj: dict) -> str:
     fields = dict(obj)
     if kind != "demos":
-        fields["method_version"] = method(obj["method"]).version
+        m = method(obj["method"])
+        fields["method_version"] = m.version
+        if isinstance(fields.get("policy"), dict):
+            keyless = m.settings.keyless_defaults()
+            fields["policy"] = {k: v for k, v in fields["policy"].items()
+                                if k not in keyless or v != keyless[k]}
     payload = canonical_json({"kind": kind, "version": SPEC_VERSION, "fields": fields})
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 

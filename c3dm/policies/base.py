@@ -58,6 +58,7 @@ class Policy(RotationAugment, nn.Module):
         self.space, self.frame, self.cfg, self.in_ch = space, frame, cfg, in_ch
         self.encoder = Encoder(in_ch + self.extra_encoder_channels(cfg), frame.size, cfg.widths,
                                cfg.hidden, cfg.embed)
+        self.encoder.bf16 = cfg.precision == "bf16"
         self.register_buffer("img_mean", torch.zeros(in_ch))
         self.register_buffer("img_std", torch.ones(in_ch))
         g = np.stack([action_xy_to_grid(space, frame, k) for k in range(len(LAYOUT.chains))])

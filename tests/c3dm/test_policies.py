@@ -16,6 +16,8 @@ CASES = [(name, case, settings) for name in methods() for case, settings in
 EXTRA = [("c3dm", "circle", {"yaw_circle": True}),
          ("c3dm", "everything", {"yaw_noise": 3.0, "noise_draws": 4, "drift": True,
                                  "yaw_weight": 3.0, "t_small": 0.75, "t_small_max": 0.2}),
+         ("c3dm", "bf16", {"precision": "bf16"}),
+         ("transporter", "bf16", {"precision": "bf16"}),
          ("conv-mlp", "circle", {"yaw_circle": True}),
          ("ibc", "circle", {"negatives": 16, "samples": 64, "yaw_circle": True})]
 
@@ -218,3 +220,23 @@ def test_noise_draws_share_one_encoder_pass_per_view(demos):
     loss.backward()
     assert rows == {"encoder": len(demos), "denoiser": 5 * len(demos)}
     assert policy.encoder.stem[0].weight.grad is not None
+
+
+@pytest.mark.parametrize("name", ["c3dm", "transporter"])
+def test_bf16_precision_runs_the_convolutions_in_bfloat16_only(name, demos):
+    """``precision: bf16``: the convolutions compute in bfloat16 (their outputs inside the
+    encoder are bf16), the features and losses come out fp32 and close to fp32's."""
+    seen = []
+    fp32, bf16 = (_make(name, {"precision": p}, demos) for p in ("fp32", "bf16"))
+    bf16.load_state_dict(fp32.state_dict())
+    conv = bf16.encoder.stem[0]
+    hook = conv.register_forward_hook(lambda _m, _i, out: seen.append(out.dtype))
+    batch = DemoTensors(demos).batch(torch.arange(len(demos)))
+    with torch.no_grad():
+        losses = [float(p.compute_loss(batch, torch.Generator().manual_seed(3)))
+                  for p in (fp32, bf16)]
+    hook.remove()
+    assert seen and set(seen) == {torch.bfloat16}
+    assert losses[1] == pytest.approx(losses[0], rel=0.05) and losses[1] != losses[0]
+    x = torch.rand(2, bf16.encoder.stem[0].in_channels, 32, 32)
+    assert bf16.encoder.features(x).dtype == torch.float32

@@ -182,3 +182,20 @@ def test_a_method_version_bump_changes_that_methods_keys_only(monkeypatch):
     assert after[1] == before[1]  # Diffusion Policy's cache stays valid
     assert after[0]["demos"] == before[0]["demos"]  # so do the demonstrations
     assert after[0]["model"] != before[0]["model"] and after[2] != before[2]
+
+
+def test_a_setting_added_later_keeps_the_keys_of_results_recorded_before_it():
+    """``precision`` came after these runs; at its default ("fp32", what they computed) the
+    keys leave it out, so the recorded run's keys are still its keys; bf16 is a new model."""
+    import json
+    from pathlib import Path
+
+    run = Path(__file__).resolve().parents[2] / "docs/experiments/2026-12-16-one-pipeline/runs"
+    spec = json.loads((run / "c3dm-s0" / "spec.json").read_text())
+    recorded = json.loads((run / "c3dm-s0" / "metrics.json").read_text())["cache_keys"]
+    resolved = resolve(spec)
+    assert resolved["policy"]["precision"] == "fp32"
+    assert stage_keys(resolved) == recorded
+    bf16 = resolve({**spec, "policy": {**spec["policy"], "precision": "bf16"}})
+    assert stage_keys(bf16)["demos"] == recorded["demos"]
+    assert stage_keys(bf16)["model"] != recorded["model"]

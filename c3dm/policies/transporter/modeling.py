@@ -55,7 +55,12 @@ class Hourglass(nn.Module):
                                   nn.Conv2d(w, out_ch, 1))
 
     def forward(self, x: torch.Tensor, encoder) -> torch.Tensor:
-        """``encoder``: the policy's :class:`c3dm.nets.Encoder` (its stem and stages)."""
+        """``encoder``: the policy's :class:`c3dm.nets.Encoder` (its stem and stages, and its
+        arithmetic: :meth:`c3dm.nets.Encoder.autocast`)."""
+        with encoder.autocast():
+            return self._forward(x, encoder).float()
+
+    def _forward(self, x: torch.Tensor, encoder) -> torch.Tensor:
         h = encoder.stem(x)
         stages = []
         for i, block in enumerate(encoder.blocks):
