@@ -17,7 +17,8 @@ import sys
 from c3dm.errors import UsageError
 
 COMMAND_MODULES = (
-    "c3dm.sim.cli", "workers.cli", "c3dm_cli.bench_synthetic", "reports.cli", "service.cli",
+    "c3dm.sim.cli", "workers.cli", "c3dm_cli.bench_synthetic", "c3dm_cli.bench_speed",
+    "reports.cli", "service.cli",
 )
 __all__ = ["build_parser", "main"]
 
