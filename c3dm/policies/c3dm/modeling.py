@@ -104,10 +104,12 @@ class C3DMPolicy(Policy):
     def compute_loss(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
         rot, action = self.augment(batch["action"], generator)
         k = self.cfg.noisy_samples
-        idx = torch.arange(action.shape[0]).repeat_interleave(k)
-        n = idx.shape[0]
-        action, image_hr, background = action[idx], batch["image_hr"][idx], batch["background"][idx]
-        rot = None if rot is None else rot[idx]
+        image_hr, background = batch["image_hr"], batch["background"]
+        if k > 1:  # K copies of each image (at K = 1 no copy of the high-res batch)
+            idx = torch.arange(action.shape[0]).repeat_interleave(k)
+            action, image_hr, background = action[idx], image_hr[idx], background[idx]
+            rot = None if rot is None else rot[idx]
+        n = action.shape[0]
         chain = torch.randint(0, len(CHAINS), (n,), generator=generator)
         poses = self.action_latent(action).view(n, len(CHAINS), self.pose_dim)
         a0 = poses[torch.arange(n), chain]
