@@ -1,11 +1,15 @@
 """``c3dm bench api``: the coordinator's throughput, latency and per-run overhead.
 
 1. **API** (a coordinator subprocess without workers, on a free loopback port): one sweep of
-   ``runs`` runs is posted (10 000 by default, demos x seeds, 100 x 100: its submit time is
-   reported too), a tenth of
-   them are marked running, then ``clients`` threads, each on its own keep-alive connection,
-   hammer ``GET /sweeps/{id}`` and then ``POST /runs/{id}/events`` (one progress event per
-   request, to random running runs) for ``seconds`` each: requests/s, p50/p99 latency.
+   up to 10 000 runs is posted (demos x seeds, 100 x 100: its submit time is reported too), a
+   tenth of them are marked running; past 10 000, the store is filled up to ``runs`` with
+   finished copies of its runs, in sweeps of 1000 (written in SQL, ``seed_s``: a million takes
+   a minute, not a million POSTs). Then ``clients`` threads, each on its own keep-alive
+   connection, hammer ``GET /sweeps/{id}``, ``GET /sweeps?limit=50`` and ``POST
+   /runs/{id}/events`` (one progress event per request, to random running runs) for
+   ``seconds`` each: requests/s, p50/p99 latency, and the coordinator's own CPU time per
+   request (from ``/proc``: on a busy machine the figure that does not depend on the load).
+   The load average is printed beside them.
 2. **Overhead** (a coordinator with as many workers as cores): tiny synthetic runs, a batch
    of ``workers`` at a time so each finds a free slot; from the coordinator's own timestamps,
    queued -> worker process started, and worker exit (``waitpid`` returned) -> result
@@ -29,6 +33,8 @@ import threading
 import time
 from pathlib import Path
 
+SWEEP_RUNS = 10_000  # runs in the posted sweep
+FILLER_RUNS = 1000  # runs in each sweep that fills the store past it
 TINY = {"task": "synthetic", "epochs": 3, "demos": 4, "batch_size": 8, "eval_episodes": 1,
         "image_size": 32, "encoder_width": 8, "policy": {"preset": None}}
 
@@ -36,6 +42,41 @@ TINY = {"task": "synthetic", "epochs": 3, "demos": 4, "batch_size": 8, "eval_epi
 def _pct(values: list[float], q: float) -> float:
     s = sorted(values)
     return s[min(len(s) - 1, int(round(q * (len(s) - 1))))] if s else float("nan")
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far."""
+    with open(f"/proc/{pid}/stat", encoding="ascii") as f:
+        rest = f.read().rsplit(")", 1)[1].split()
+    return (int(rest[11]) + int(rest[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _seed(db_path: Path, sweep_id: str, total: int) -> int:
+    """Fill the store up to ``total`` runs with succeeded copies of ``sweep_id``'s runs, in
+    filler sweeps of at most ``FILLER_RUNS`` runs; returns how many runs were written."""
+    db = sqlite3.connect(db_path, timeout=30, isolation_level=None)
+    have = db.execute("SELECT count(*) FROM runs").fetchone()[0]
+    n, k = 0, 0
+    while have + n < total:
+        size = min(FILLER_RUNS, total - have - n)
+        new = f"sw_f{k:011x}"
+        db.execute("BEGIN IMMEDIATE")
+        db.execute("INSERT INTO sweeps (id, name, status, spec, report, runs_total, runs_new, "
+                   "runs_reused, counts, mean_run_s, created_at, updated_at, finished_at) "
+                   "SELECT ?, 'filler', 'succeeded', spec, report, ?, ?, 0, ?, 60.0, "
+                   "created_at, updated_at, updated_at FROM sweeps WHERE id = ?",
+                   (new, size, size, json.dumps({"succeeded": size}), sweep_id))
+        db.execute("INSERT INTO runs (id, sweep_id, key, spec, status, dir, attempts, "
+                   "max_attempts, time_limit_s, progress, metrics, created_at, queued_at, "
+                   "started_at, finished_at) SELECT printf('run_f%011x', ? + seq), ?, key, "
+                   "spec, 'succeeded', dir, 1, max_attempts, time_limit_s, "
+                   "'{\"fraction\":1.0}', '{\"success_rate\":0.5,\"wall_seconds\":60.0}', "
+                   "created_at, queued_at, created_at, created_at + 60 FROM runs WHERE "
+                   "sweep_id = ? ORDER BY seq LIMIT ?", (n, new, sweep_id, size))
+        db.execute("COMMIT")
+        n, k = n + size, k + 1
+    db.close()
+    return n
 
 
 class _Server:
@@ -104,7 +145,8 @@ class _Server:
 
 
 def _load(srv: _Server, clients: int, seconds: float, request) -> dict:
-    """``clients`` threads calling ``request(conn, rng)`` for ``seconds``."""
+    """``clients`` threads calling ``request(conn, rng)`` for ``seconds``; with the
+    coordinator's CPU milliseconds per request."""
     lat: list[list[float]] = [[] for _ in range(clients)]
     errors = [0] * clients
     start = threading.Barrier(clients + 1)
@@ -128,35 +170,44 @@ def _load(srv: _Server, clients: int, seconds: float, request) -> dict:
     for t in threads:
         t.start()
     stop_at[0] = time.perf_counter() + seconds
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), _cpu_s(srv.proc.pid)
     start.wait()
     for t in threads:
         t.join()
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, _cpu_s(srv.proc.pid) - cpu0
     flat = [x for xs in lat for x in xs]
     return {"requests": len(flat), "errors": sum(errors),
             "requests_per_s": round(len(flat) / wall, 1),
             "p50_ms": round(1000 * _pct(flat, 0.5), 3), "p99_ms": round(1000 * _pct(flat, 0.99),
-                                                                        3)}
+                                                                        3),
+            "server_cpu_ms_per_request": round(1000 * cpu / max(1, len(flat)), 3),
+            "load_avg_1m": round(os.getloadavg()[0], 2)}
 
 
 def _api(tmp: Path, runs: int, clients: int, seconds: float, say, load_clients: int = 0,
          load_requests: int = 0) -> dict:
     with _Server(tmp / "api", 0) as srv:
-        say(f"posting a sweep of {runs} runs")
+        posted = min(runs, SWEEP_RUNS)
+        say(f"posting a sweep of {posted} runs")
         t0 = time.perf_counter()
-        side = max(1, int(runs ** 0.5))
+        side = max(1, int(posted ** 0.5))
         demos = list(range(1, side + 1))
-        seeds = list(range(-(-runs // side)))
+        seeds = list(range(-(-posted // side)))
         sweep = srv.call("POST", "/sweeps", {"name": "bench", "base": TINY,
                                              "grid": {"demos": demos}, "seeds": seeds})
-        runs = sweep["runs_total"]
+        posted = sweep["runs_total"]
         submit_s = time.perf_counter() - t0
-        db = sqlite3.connect(tmp / "api" / "coordinator.db", timeout=30)
+        db_path = tmp / "api" / "coordinator.db"
+        t0 = time.perf_counter()
+        if runs > posted:
+            say(f"filling the store up to {runs} runs")
+        runs = posted + _seed(db_path, sweep["id"], runs)
+        seed_s = time.perf_counter() - t0
+        db = sqlite3.connect(db_path, timeout=30)
         with db:  # a tenth running, as if dispatched (this coordinator has no workers)
-            db.execute("UPDATE runs SET status = 'running', started_at = ? WHERE seq IN "
-                       "(SELECT seq FROM runs ORDER BY seq LIMIT ?)", (time.time(),
-                                                                      max(1, runs // 10)))
+            db.execute("UPDATE runs SET status = 'running', started_at = ? WHERE sweep_id = ? "
+                       "AND seq IN (SELECT seq FROM runs ORDER BY seq LIMIT ?)",
+                       (time.time(), sweep["id"], max(1, posted // 10)))
         running = [r[0] for r in db.execute("SELECT id FROM runs WHERE status = 'running'")]
         db.close()
         path = f"/sweeps/{sweep['id']}"
@@ -177,12 +228,21 @@ def _api(tmp: Path, runs: int, clients: int, seconds: float, say, load_clients: 
             r.read()
             return r.status == 202
 
+        def get_list(conn, rng) -> bool:
+            conn.request("GET", "/sweeps?limit=50")
+            r = conn.getresponse()
+            r.read()
+            return r.status == 200
+
         say(f"GET {path}: {clients} clients for {seconds:g} s")
         get_stats = _load(srv, clients, seconds, get)
+        say(f"GET /sweeps?limit=50: {clients} clients for {seconds:g} s")
+        list_stats = _load(srv, clients, seconds, get_list)
         say(f"POST /runs/{{id}}/events: {clients} clients for {seconds:g} s")
         post_stats = _load(srv, clients, seconds, post)
         post_stats["events_per_s"] = post_stats["requests_per_s"]
-        out = {"runs_in_db": runs, "submit_s": round(submit_s, 3), "get_sweep": get_stats,
+        out = {"runs_in_db": runs, "runs_in_sweep": posted, "submit_s": round(submit_s, 3),
+               "seed_s": round(seed_s, 1), "get_sweep": get_stats, "list_sweeps": list_stats,
                "post_events": post_stats}
         if load_requests:
             from service.reliability import load
@@ -237,7 +297,8 @@ def run_bench(runs: int, clients: int, seconds: float, overhead_runs: int,
     with tempfile.TemporaryDirectory(prefix="c3dm-bench-api-") as d:
         tmp = Path(d)
         out = {"runs_in_db": runs, "clients": clients, "seconds": seconds,
-               "cores": len(os.sched_getaffinity(0))}
+               "cores": len(os.sched_getaffinity(0)),
+               "load_avg": [round(x, 2) for x in os.getloadavg()]}
         out.update(_api(tmp, runs, clients, seconds, say, load_clients, load_requests))
         if overhead_runs:
             out["overhead"] = _overhead(tmp, overhead_runs, say)

@@ -139,7 +139,9 @@ def register(commands, bench) -> None:
     register_schedule(commands, common)
 
     b = bench.add_parser("api", help="coordinator throughput, latency and per-run overhead")
-    b.add_argument("--runs", type=int, default=10_000, help="runs in the db (default 10000)")
+    b.add_argument("--runs", type=int, default=10_000,
+                   help="runs in the db (default 10000; past 10000, finished copies of the "
+                        "measured sweep fill it, up to 5000000)")
     b.add_argument("--clients", type=int, default=8, help="concurrent clients (default 8)")
     b.add_argument("--seconds", type=float, default=5.0, help="per measurement (default 5)")
     b.add_argument("--overhead-runs", type=int, default=4,
@@ -355,6 +357,8 @@ def cmd_bench(args) -> int:
     if args.runs < 1 or args.clients < 1 or args.seconds <= 0 or args.overhead_runs < 0 \
             or args.load_clients < 1 or args.load_requests < 0:
         raise UsageError("--runs, --clients, --seconds and --load-clients must be positive")
+    if args.runs > 5_000_000:
+        raise UsageError(f"--runs is at most 5000000, got {args.runs}")
     result = run_bench(args.runs, args.clients, args.seconds, args.overhead_runs,
                        args.load_clients, args.load_requests)
     print(json.dumps(result, indent=2) if args.json else _bench_text(result))
@@ -393,11 +397,12 @@ def cmd_bench_kills(args) -> int:
 
 def _bench_text(r: dict) -> str:
     lines = []
-    for name in ("get_sweep", "post_events"):
+    for name in ("get_sweep", "list_sweeps", "post_events"):
         m = r[name]
         lines.append(f"{name}: {m['requests_per_s']:.0f} req/s, p50 {m['p50_ms']:.2f} ms, "
-                     f"p99 {m['p99_ms']:.2f} ms ({m['requests']} requests, "
-                     f"{r['clients']} clients, {r['runs_in_db']} runs in the db)")
+                     f"p99 {m['p99_ms']:.2f} ms, server CPU {m['server_cpu_ms_per_request']:.2f}"
+                     f" ms/request ({m['requests']} requests, {r['clients']} clients, "
+                     f"{r['runs_in_db']} runs in the db, load {m['load_avg_1m']:.1f})")
     ld = r.get("load")
     if ld:
         lines.append(f"load: {ld['clients']} clients x {ld['requests_per_client']} requests: "
