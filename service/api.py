@@ -15,7 +15,7 @@ import time
 from service import artifacts
 from service.errors import ApiError, not_found
 from service.results import find_result
-from service.store import DONE, STATUSES, dumps, refresh_sweep
+from service.store import DONE, STATUSES, dumps, refresh_sweep, row_dict
 from service.sweeps import expand, validate
 
 MAX_EVENTS = 1000
@@ -98,11 +98,12 @@ def openapi(req):
 
 
 # -- sweeps ---------------------------------------------------------------------------------
+SUMMARY = ("id", "name", "status", "runs_total", "runs_new", "runs_reused", "created_at",
+           "finished_at")
+
+
 def _summary(sweep: dict) -> dict:
-    return {"id": sweep["id"], "name": sweep["name"], "status": sweep["status"],
-            "runs_total": sweep["runs_total"], "runs_new": sweep["runs_new"],
-            "runs_reused": sweep["runs_reused"], "created_at": sweep["created_at"],
-            "finished_at": sweep["finished_at"]}
+    return {k: sweep[k] for k in SUMMARY}
 
 
 def insert_sweep(c, spec, runs: list[tuple[str, dict]], time_limit: float, now: float,
@@ -171,21 +172,16 @@ def create_sweep(req):
 
 def sweep_view(app, sweep: dict) -> dict:
     """A sweep with counts by status, progress fraction and ETA (seconds, or null)."""
-    store = app.store
     counts = sweep["counts"] or {s: 0 for s in STATUSES}
     total = sweep["runs_total"] or 1
     now = time.time()
-    # running runs' summed progress, and their pace (elapsed / fraction) as an ETA fallback
-    # (a progress that is not valid JSON, or whose fraction is not a number, counts as 0: a
-    # row stored before the checks cannot fail the page; the fraction is clamped to [0, 1])
-    n_run, frac_sum, pace = store.read().execute(
-        f"SELECT count(*), total({FRACTION}), avg(CASE WHEN {FRACTION} >= 0.05 THEN "
-        f"(? - started_at) / {FRACTION} END) FROM runs WHERE sweep_id = ? AND status = "
-        "'running'", (now, sweep["id"])).fetchone()
+    t, n_run, frac_sum, pace_t, inv_f = _running(app.store, sweep["id"])
     finished = sum(counts[s] for s in DONE)
     progress = min(1.0, max(0.0, (finished + frac_sum) / total))
-    # ETA: mean wall time of this sweep's own finished runs (else the running ones' pace),
-    # spread over the workers the remaining runs can use
+    # ETA: mean wall time of this sweep's own finished runs (else the running ones' pace,
+    # elapsed / fraction, which grows by 1 / fraction a second), spread over the workers the
+    # remaining runs can use
+    pace = None if pace_t is None else pace_t + (now - t) * inv_f
     mean = sweep["mean_run_s"] if sweep["mean_run_s"] is not None else pace
     eta = None
     left = counts["queued"] + n_run - frac_sum
@@ -204,9 +200,29 @@ FRACTION = ("(CASE WHEN json_valid(progress) AND json_type(progress, '$.fraction
             "ELSE 0.0 END)")
 
 
+def _running(store, sweep_id: str) -> tuple:
+    """``(t, running, their summed fraction, their mean pace at t, mean 1 / fraction)`` of a
+    sweep's running runs (pace: elapsed / fraction, over those past 5 %), kept until the next
+    commit (:meth:`service.store.Store.cached`). A progress that is not valid JSON, or whose
+    fraction is not a number, counts as 0: a row stored before the checks cannot fail the
+    page; the fraction is clamped to [0, 1]."""
+    def compute(conn) -> tuple:
+        t = time.time()
+        # MATERIALIZED: the fraction (three JSON functions) is computed once a run, not once
+        # for each of the four aggregates that read it
+        return (t, *conn.execute(
+            f"WITH r AS MATERIALIZED (SELECT {FRACTION} AS f, started_at AS s FROM runs WHERE "
+            "sweep_id = ? AND status = 'running') SELECT count(*), total(f), avg(CASE WHEN f "
+            ">= 0.05 THEN (? - s) / f END), avg(CASE WHEN f >= 0.05 AND s IS NOT NULL THEN "
+            "1.0 / f END) FROM r", (sweep_id, t)).fetchone())
+
+    return store.cached(("running", sweep_id), compute)
+
+
 def _sweep_or_404(req) -> dict:
     ident = _id(req, "sweep")
-    sweep = req.app.store.one("SELECT * FROM sweeps WHERE id = ?", (ident,))
+    sweep = req.app.store.cached(("sweep", ident), lambda c: row_dict(c.execute(
+        "SELECT * FROM sweeps WHERE id = ?", (ident,)).fetchone()))
     if sweep is None:
         raise not_found("sweep", ident)
     return sweep
@@ -219,7 +235,8 @@ def get_sweep(req):
 def list_sweeps(req):
     status, limit = _status_arg(req), _int_arg(req, "limit", 100, 1, 1000)
     cursor = _cursor_arg(req)
-    sql, args = "SELECT * FROM sweeps WHERE 1", []
+    # only the summary's columns: decoding every listed sweep's spec cost ~2 ms a page
+    sql, args = f"SELECT seq, {', '.join(SUMMARY)} FROM sweeps WHERE 1", []
     if status:
         sql, args = sql + " AND status = ?", [*args, status]
     if cursor is not None:
@@ -346,18 +363,22 @@ def post_events(req):
     from service.dispatch import ingest
     from service.events import check_batch
 
-    run = _run_or_404(req)
-    req.app.check_token(req.headers, run_id=run["id"])
+    # (the token was checked by the route's auth "run"; only whether the run exists is read
+    # here, not its row: decoding its spec cost more than storing the event)
+    run_id = _id(req, "run")
+    if req.app.store.read().execute("SELECT 1 FROM runs WHERE id = ?", (run_id,)).fetchone() \
+            is None:
+        raise not_found("run", run_id)
     events, details = check_batch(req.json(), MAX_EVENTS)
     if details:
         raise ApiError(422, "invalid_events", "some events are invalid", details)
     with req.app.store.tx() as c:
-        row = c.execute("SELECT status FROM runs WHERE id = ?", (run["id"],)).fetchone()
+        row = c.execute("SELECT status FROM runs WHERE id = ?", (run_id,)).fetchone()
         if row["status"] != "running":
-            raise ApiError(409, "run_not_running", f"run {run['id']} is {row['status']}",
+            raise ApiError(409, "run_not_running", f"run {run_id} is {row['status']}",
                            [{"path": "id", "message": "events are taken for running runs"}])
         attempt = c.execute("SELECT max(id) FROM attempts WHERE run_id = ?",
-                            (run["id"],)).fetchone()[0]
-        ingest(c, run["id"], attempt, events)
-    req.app.dispatcher.heard(run["id"])
+                            (run_id,)).fetchone()[0]
+        ingest(c, run_id, attempt, events)
+    req.app.dispatcher.heard(run_id)
     return _resp(202, {"accepted": len(events)})

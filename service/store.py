@@ -2,7 +2,9 @@
 
 WAL mode; numbered migrations recorded in ``schema_migrations``; every state change in one
 transaction (:meth:`Store.tx`, ``BEGIN IMMEDIATE`` on the one writer connection, serialised
-by a lock). Readers get a connection per thread and see the last committed state.
+by a lock). Readers get a connection per thread and see the last committed state;
+:meth:`Store.cached` keeps what a reader derived (a sweep's summary) until any connection
+commits again (``PRAGMA data_version``), so a dashboard's polling costs a lookup, not a query.
 
 Run transitions are compare-and-set (``... WHERE status = 'running'``), so a result is
 recorded once even when a cancel, a time limit and a worker's exit race.
@@ -187,6 +189,7 @@ CREATE INDEX webhook_due ON webhook_deliveries(status, next_at);
 """),
 ]
 
+CACHE_ENTRIES = 256  # per reader thread (Store.cached)
 JSON_COLUMNS = ("spec", "report", "progress", "metrics", "error", "data", "counts")
 
 
@@ -285,6 +288,23 @@ class Store:
         if conn is None:
             conn = self._local.conn = self._connect()
         return conn
+
+    def cached(self, key, compute):
+        """``compute(conn)`` on this thread's read connection, reused until any connection
+        (this process's writer or another process) commits a change: ``PRAGMA data_version``
+        of the reader moves then. The version is read first, so a value is never older than
+        the version it is kept under. Callers must not mutate the value."""
+        conn = self.read()
+        version = conn.execute("PRAGMA data_version").fetchone()[0]
+        cache = self._local.__dict__.setdefault("cache", {})
+        hit = cache.get(key)
+        if hit is not None and hit[0] == version:
+            return hit[1]
+        if len(cache) >= CACHE_ENTRIES:
+            cache.clear()
+        value = compute(conn)
+        cache[key] = (version, value)
+        return value
 
     def one(self, sql: str, args=()) -> dict | None:
         return row_dict(self.read().execute(sql, args).fetchone())

@@ -225,6 +225,49 @@ def test_events_route_for_remote_executors(api):
     call(api.base, "POST", f"/sweeps/{created['id']}/cancel", {})
 
 
+def test_sweep_summary_follows_every_commit(api):
+    """GET /sweeps/{id} keeps its derived summary per reader until any connection commits:
+    an event posted, or another process's write, shows on the next read of the same
+    keep-alive connection (the same reader); the running pace still moves with the clock."""
+    import http.client
+    import sqlite3
+    import time
+
+    from service.store import refresh_sweep
+
+    _, _, created = call(api.base, "POST", "/sweeps", _with(name="cache", seeds=[11, 12]))
+    run_id = call(api.base, "GET", f"/sweeps/{created['id']}/runs")[2]["items"][0]["id"]
+    host, port = api.base.removeprefix("http://").split(":")
+    conn = http.client.HTTPConnection(host, int(port), timeout=30)
+
+    def get() -> dict:
+        conn.request("GET", f"/sweeps/{created['id']}")
+        return json.loads(conn.getresponse().read())
+
+    first = get()
+    assert get() == first and first["progress"] == 0.0
+    with api.store.tx() as c:  # as the dispatcher starts it, 10 s ago
+        c.execute("UPDATE runs SET status = 'running', started_at = ? WHERE id = ?",
+                  (time.time() - 10, run_id))
+        refresh_sweep(c, created["id"])
+    ev = {"events": [{"event": "progress", "stage": "train", "epoch": 2, "epochs": 4}]}
+    assert call(api.base, "POST", f"/runs/{run_id}/events", ev)[0] == 202
+    n = created["runs_total"]
+    s = get()  # fraction 0.15 + 0.7 * 2 / 4 = 0.5 of one run
+    assert s["counts"]["running"] == 1 and s["progress"] == round(0.5 / n, 4)
+    # pace: 10 s for half the run, so about 20 s a run, n - 0.5 runs left on one lane
+    assert 0.9 * 20 * (n - 0.5) < s["eta_s"] < 1.3 * 20 * (n - 0.5)
+    time.sleep(1.1)  # nothing committed: the cached pace grows with the clock (2 s a second)
+    assert get()["eta_s"] >= s["eta_s"] + 2.5
+    db = sqlite3.connect(api.data_dir / "coordinator.db", timeout=30)
+    with db:  # another process's write
+        db.execute("UPDATE runs SET progress = ? WHERE id = ?", ('{"fraction": 1.0}', run_id))
+    db.close()
+    assert get()["progress"] == round(1 / n, 4)
+    conn.close()
+    call(api.base, "POST", f"/sweeps/{created['id']}/cancel", {})
+
+
 def test_token(app_server):
     app = app_server(token="s3cret-token")
     assert call(app.base, "POST", "/sweeps", GOOD)[0] == 401
