@@ -11,6 +11,7 @@ from __future__ import annotations
 import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property
 
 from service import api, pages, results, schedule_api
 
@@ -40,8 +41,14 @@ class Route:
     def name(self) -> str:
         return f"{self.method} {self.pattern}"
 
+    @cached_property
+    def parts(self) -> tuple[str, ...]:
+        return tuple(self.pattern.strip("/").split("/")) if self.pattern != "/" else ()
+
     def match(self, segments: list[str]) -> dict[str, str] | None:
-        parts = self.pattern.strip("/").split("/") if self.pattern != "/" else []
+        parts = self.parts
+        if len(parts) != len(segments) and not (parts and parts[-1].endswith("+}")):
+            return None
         params: dict[str, str] = {}
         for i, part in enumerate(parts):
             if part.endswith("+}"):
