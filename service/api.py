@@ -379,6 +379,6 @@ def post_events(req):
                            [{"path": "id", "message": "events are taken for running runs"}])
         attempt = c.execute("SELECT max(id) FROM attempts WHERE run_id = ?",
                             (run_id,)).fetchone()[0]
-        ingest(c, run_id, attempt, events)
+        ingest(c, run_id, attempt, events, checked=True)
     req.app.dispatcher.heard(run_id)
     return _resp(202, {"accepted": len(events)})

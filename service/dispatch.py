@@ -83,12 +83,14 @@ def progress_of(ev: dict, old: dict | None) -> dict:
     return prog
 
 
-def ingest(c, run_id: str, attempt_id: int | None, events: list[dict]) -> None:
+def ingest(c, run_id: str, attempt_id: int | None, events: list[dict],
+           checked: bool = False) -> None:
     """Store events and the run's progress (inside the caller's transaction). Events are
-    cleaned first (:func:`service.events.clean`): nothing non-finite is stored. Heartbeats
-    only prove the worker alive; they are not stored."""
-    events = [e for e in (clean(ev) for ev in events) if e is not None
-              and e.get("event") != "heartbeat"]
+    cleaned first (:func:`service.events.clean`): nothing non-finite is stored; ``checked``
+    events (a POST's, which :func:`service.events.check_batch` passed) are not checked
+    twice. Heartbeats only prove the worker alive; they are not stored."""
+    events = [e for e in (events if checked else (clean(ev) for ev in events))
+              if e is not None and e.get("event") != "heartbeat"]
     if not events:
         return
     row = c.execute("SELECT progress FROM runs WHERE id = ?", (run_id,)).fetchone()
