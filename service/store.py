@@ -187,6 +187,11 @@ CREATE TABLE webhook_deliveries (
 );
 CREATE INDEX webhook_due ON webhook_deliveries(status, next_at);
 """),
+    # 5 (issue 14): a page of a sweep's runs (GET /sweeps/{id}/runs, every status) in one index
+    # range; with runs_sweep alone, every page sorted all of the sweep's runs (1 ms at 10 000)
+    ("runs of a sweep in order", """
+CREATE INDEX runs_sweep_seq ON runs(sweep_id, seq);
+"""),
 ]
 
 CACHE_ENTRIES = 256  # per reader thread (Store.cached)
