@@ -1,5 +1,5 @@
 """``c3dm serve``, ``c3dm sweep submit|status|cancel``, ``c3dm results export|import``,
-``c3dm schedule ...`` (:mod:`service.schedule_cli`) and ``c3dm bench api``.
+``c3dm schedule ...`` (:mod:`service.schedule_cli`), ``c3dm bench api`` and ``c3dm bench sweep``.
 
 Imports stay inside the handlers, so ``c3dm --help`` stays fast.
 """
@@ -159,6 +159,18 @@ def register(commands, bench) -> None:
     b.add_argument("--workers", type=int, default=2, help="runs at once (default 2)")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.set_defaults(handler=cmd_bench_executors)
+
+    b = bench.add_parser("sweep", help="a sweep of N runs on W workers: wall time against "
+                                       "its runs' own time / W, and where the rest went")
+    b.add_argument("--runs", type=int, default=8, help="runs in the sweep (default 8)")
+    b.add_argument("--workers", type=int, default=2, help="worker slots (default 2)")
+    b.add_argument("--task", default="synthetic", help="the runs' task (default synthetic)")
+    b.add_argument("--epochs", type=int, default=40, help="epochs a run (default 40)")
+    b.add_argument("--demos", type=int, default=4, help="demos a run (default 4)")
+    b.add_argument("--quick", action="store_true",
+                   help="the quick profile as it is instead (~5 CPU-minutes a run)")
+    b.add_argument("--json", action="store_true", help="print one JSON object")
+    b.set_defaults(handler=cmd_bench_sweep)
 
     k = bench.add_parser("kills", help="coordinator kill -9 during a sweep and during POST "
                                        "bursts: runs lost, duplicated, db integrity")
@@ -362,6 +374,34 @@ def cmd_bench(args) -> int:
     result = run_bench(args.runs, args.clients, args.seconds, args.overhead_runs,
                        args.load_clients, args.load_requests)
     print(json.dumps(result, indent=2) if args.json else _bench_text(result))
+    return 0
+
+
+def cmd_bench_sweep(args) -> int:
+    from c3dm.vocab import TASKS
+    from service.bench_sweep import SMALL, run_bench
+
+    if not 1 <= args.runs <= 1000 or not 1 <= args.workers <= 64 or args.epochs < 1 \
+            or args.demos < 1:
+        raise UsageError("--runs (1 to 1000), --workers (1 to 64), --epochs and --demos must "
+                         "be positive")
+    if args.task not in TASKS:
+        raise UsageError(f"unknown task {args.task!r}; one of {', '.join(TASKS)}")
+    base = {"task": args.task} if args.quick else {**SMALL, "task": args.task,
+                                                     "epochs": args.epochs,
+                                                     "demos": args.demos}
+    r = run_bench(args.runs, args.workers, base)
+    if args.json:
+        print(json.dumps(r, indent=2))
+        return 0
+    p = r["per_run"]
+    print(f"{r['runs']} runs on {r['workers']} workers: wall {r['wall_s']:.1f} s, runs' own "
+          f"time {r['work_s']:.1f} s (spawn -> exit {r['span_s']:.1f} s): efficiency "
+          f"{r['efficiency']:.3f} ({r['efficiency_spans']:.3f} over spans)\n"
+          f"per run: work {p['work_s']:.1f} s, dispatch {p['dispatch_ms']} ms, startup "
+          f"{p['startup_ms']} ms, teardown {p['teardown_ms']} ms, record {p['record_ms']} ms; "
+          f"idle slot-seconds {r['idle_gaps_s']:.1f} between runs, {r['idle_tail_s']:.1f} in "
+          "the tail")
     return 0
 
 

@@ -343,12 +343,27 @@ def test_migrations_recorded_and_idempotent(tmp_path):
 
 
 def test_service_never_imports_torch():
-    code = ("import sys, service.app, service.cli, service.bench, service.openapi; "
+    code = ("import sys, service.app, service.cli, service.bench, service.bench_sweep, "
+            "service.openapi; "
             "service.openapi.document(); assert 'torch' not in sys.modules, 'torch imported'")
     env = {**os.environ, "PYTHONPATH": os.getcwd()}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
                          timeout=60)
     assert out.returncode == 0, out.stderr
+
+
+def test_bench_sweep_idle_time_and_bad_flags():
+    from service.bench_sweep import _idle
+
+    # 2 slots over [0, 10]: runs (0, 4) (0, 5) (4.5, 9); the last one spawned at 4.5
+    gaps, tail = _idle([(0, 4), (0, 5), (4.5, 9)], 2, 0, 10, 4.5)
+    assert gaps == 0.5 and tail == 4 + 2  # one slot idle 5-9, both 9-10
+    env = {**os.environ, "PYTHONPATH": os.getcwd()}
+    for flags in (["--runs", "0"], ["--task", "nope"], ["--epochs", "-1"]):
+        out = subprocess.run([sys.executable, "-m", "c3dm_cli", "bench", "sweep", *flags],
+                             capture_output=True, text=True, env=env, timeout=60)
+        assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+        assert len(out.stderr.strip().splitlines()) == 1
 
 
 TRAVERSALS = [
