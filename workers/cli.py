@@ -179,4 +179,10 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    # everything is on disk by now (metrics.json written, each event line flushed as it was
+    # written, log.txt closed): skip the interpreter's teardown, which with torch loaded takes
+    # 0.1-2 s on a busy machine while the run's worker slot stays taken
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
