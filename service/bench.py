@@ -3,12 +3,13 @@
 1. **API** (a coordinator subprocess without workers, on a free loopback port): one sweep of
    up to 10 000 runs is posted (demos x seeds, 100 x 100: its submit time is reported too), a
    tenth of them are marked running; past 10 000, the store is filled up to ``runs`` with
-   finished copies of its runs, in sweeps of 1000 (written in SQL, ``seed_s``: a million takes
-   a minute, not a million POSTs). Then ``clients`` threads, each on its own keep-alive
+   finished copies of its runs, in sweeps of 1000 (written in SQL, ``seed_s``: a million
+   takes minutes, not a million POSTs). Then ``clients`` threads, each on its own keep-alive
    connection, hammer ``GET /sweeps/{id}``, ``GET /sweeps?limit=50`` and ``POST
-   /runs/{id}/events`` (one progress event per request, to random running runs) for
-   ``seconds`` each: requests/s, p50/p99 latency, and the coordinator's own CPU time per
-   request (from ``/proc``: on a busy machine the figure that does not depend on the load).
+   /runs/{id}/events`` (one progress event per request, to random running runs, then 10 a
+   request, as a worker that batches would send them) for ``seconds`` each: requests/s,
+   p50/p99 latency, and the coordinator's own CPU time per request (from ``/proc``: on a busy
+   machine the figure that does not depend on the load).
    The load average is printed beside them.
 2. **Overhead** (a coordinator with as many workers as cores): tiny synthetic runs, a batch
    of ``workers`` at a time so each finds a free slot; from the coordinator's own timestamps,
@@ -35,6 +36,7 @@ from pathlib import Path
 
 SWEEP_RUNS = 10_000  # runs in the posted sweep
 FILLER_RUNS = 1000  # runs in each sweep that fills the store past it
+EVENT_BATCH = 10  # events a request in the batched ingestion measurement
 TINY = {"task": "synthetic", "epochs": 3, "demos": 4, "batch_size": 8, "eval_episodes": 1,
         "image_size": 32, "encoder_width": 8, "policy": {"preset": None}}
 
@@ -218,10 +220,11 @@ def _api(tmp: Path, runs: int, clients: int, seconds: float, say, load_clients: 
             r.read()
             return r.status == 200
 
-        def post(conn, rng) -> bool:
+        def post(conn, rng, n: int = 1) -> bool:
             run_id = rng.choice(running)
             ev = {"events": [{"event": "progress", "stage": "train", "epoch": rng.randint(1, 9),
-                              "epochs": 10, "loss": rng.random(), "t": time.time()}]}
+                              "epochs": 10, "loss": rng.random(), "t": time.time()}
+                             for _ in range(n)]}
             conn.request("POST", f"/runs/{run_id}/events", body=json.dumps(ev).encode(),
                          headers={"Content-Type": "application/json"})
             r = conn.getresponse()
@@ -241,9 +244,13 @@ def _api(tmp: Path, runs: int, clients: int, seconds: float, say, load_clients: 
         say(f"POST /runs/{{id}}/events: {clients} clients for {seconds:g} s")
         post_stats = _load(srv, clients, seconds, post)
         post_stats["events_per_s"] = post_stats["requests_per_s"]
+        say(f"POST /runs/{{id}}/events, {EVENT_BATCH} a request: {clients} clients for "
+            f"{seconds:g} s")
+        batch_stats = _load(srv, clients, seconds, lambda c, rng: post(c, rng, EVENT_BATCH))
+        batch_stats["events_per_s"] = round(EVENT_BATCH * batch_stats["requests_per_s"], 1)
         out = {"runs_in_db": runs, "runs_in_sweep": posted, "submit_s": round(submit_s, 3),
                "seed_s": round(seed_s, 1), "get_sweep": get_stats, "list_sweeps": list_stats,
-               "post_events": post_stats}
+               "post_events": post_stats, "post_event_batches": batch_stats}
         if load_requests:
             from service.reliability import load
 

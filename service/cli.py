@@ -437,7 +437,7 @@ def cmd_bench_kills(args) -> int:
 
 def _bench_text(r: dict) -> str:
     lines = []
-    for name in ("get_sweep", "list_sweeps", "post_events"):
+    for name in ("get_sweep", "list_sweeps", "post_events", "post_event_batches"):
         m = r[name]
         lines.append(f"{name}: {m['requests_per_s']:.0f} req/s, p50 {m['p50_ms']:.2f} ms, "
                      f"p99 {m['p99_ms']:.2f} ms, server CPU {m['server_cpu_ms_per_request']:.2f}"
