@@ -15,7 +15,7 @@ import time
 from service import artifacts
 from service.errors import ApiError, not_found
 from service.results import find_result
-from service.store import DONE, STATUSES, dumps, refresh_sweep, row_dict
+from service.store import DONE, STATUSES, dumps, refresh_sweep
 from service.sweeps import expand, validate
 
 MAX_EVENTS = 1000
@@ -221,8 +221,7 @@ def _running(store, sweep_id: str) -> tuple:
 
 def _sweep_or_404(req) -> dict:
     ident = _id(req, "sweep")
-    sweep = req.app.store.cached(("sweep", ident), lambda c: row_dict(c.execute(
-        "SELECT * FROM sweeps WHERE id = ?", (ident,)).fetchone()))
+    sweep = req.app.store.one("SELECT * FROM sweeps WHERE id = ?", (ident,))
     if sweep is None:
         raise not_found("sweep", ident)
     return sweep

@@ -3,8 +3,9 @@
 WAL mode; numbered migrations recorded in ``schema_migrations``; every state change in one
 transaction (:meth:`Store.tx`, ``BEGIN IMMEDIATE`` on the one writer connection, serialised
 by a lock). Readers get a connection per thread and see the last committed state;
-:meth:`Store.cached` keeps what a reader derived (a sweep's summary) until any connection
-commits again (``PRAGMA data_version``), so a dashboard's polling costs a lookup, not a query.
+:meth:`Store.cached` keeps what a reader derived (a sweep's running runs' progress sums)
+until any connection commits again (``PRAGMA data_version``), so a dashboard's polling costs
+a lookup, not a query.
 
 Run transitions are compare-and-set (``... WHERE status = 'running'``), so a result is
 recorded once even when a cancel, a time limit and a worker's exit race.
@@ -194,7 +195,7 @@ CREATE INDEX runs_sweep_seq ON runs(sweep_id, seq);
 """),
 ]
 
-CACHE_ENTRIES = 256  # per reader thread (Store.cached)
+CACHE_ENTRIES = 256  # per reader thread (Store.cached): keep the values small
 JSON_COLUMNS = ("spec", "report", "progress", "metrics", "error", "data", "counts")
 
 
