@@ -442,7 +442,8 @@ def _bench_text(r: dict) -> str:
         lines.append(f"{name}: {m['requests_per_s']:.0f} req/s, p50 {m['p50_ms']:.2f} ms, "
                      f"p99 {m['p99_ms']:.2f} ms, server CPU {m['server_cpu_ms_per_request']:.2f}"
                      f" ms/request ({m['requests']} requests, {r['clients']} clients, "
-                     f"{r['runs_in_db']} runs in the db, load {m['load_avg_1m']:.1f})")
+                     f"{r['runs_in_db']} runs in the db, load {m['load_avg_1m']:.1f})"
+                     + (f": {m['events_per_s']:.0f} events/s" if name.startswith("post") else ""))
     ld = r.get("load")
     if ld:
         lines.append(f"load: {ld['clients']} clients x {ld['requests_per_client']} requests: "
