@@ -178,3 +178,5 @@ class Metrics(BaseModel):
     run_key: str
     evaluation_reused: bool
     wall_seconds: float
+    demos_reused: bool | None = None  # None in rows written before these were recorded
+    fresh_after: float | None = None  # a forced run: no stage built before this was reused

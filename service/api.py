@@ -260,7 +260,8 @@ def retry_sweep(req):
 # -- runs -----------------------------------------------------------------------------------
 def _run_summary(run: dict) -> dict:
     return {"id": run["id"], "sweep_id": run["sweep_id"], "key": run["key"],
-            "status": run["status"], "reused_from": run["reused_from"], "spec": run["spec"],
+            "status": run["status"], "force": bool(run["force"]),
+            "reused_from": run["reused_from"], "spec": run["spec"],
             "attempts": run["attempts"], "progress": run["progress"], "metrics": run["metrics"],
             "error": run["error"], "queued_at": run["queued_at"],
             "started_at": run["started_at"], "finished_at": run["finished_at"]}

@@ -91,7 +91,7 @@ def make_executor(config: Config, data_dir: Path):
         from service.ray_executor import RayExecutor
 
         return RayExecutor(data_dir / "cache", config.workers, config.ray_address,
-                           config.ray_cpus_per_run)
+                           config.ray_cpus_per_run, heartbeat_s=config.heartbeat_timeout_s / 5)
     return LocalExecutor(data_dir / "cache", config.workers,
                          heartbeat_s=config.heartbeat_timeout_s / 5)
 

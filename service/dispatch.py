@@ -13,6 +13,8 @@ Each pass of its loop (woken by a submit, a cancel or a worker's exit, at the la
    (marked failed with error code ``time_limit``);
 4. starts queued runs on free slots, oldest first. A run whose key succeeded meanwhile is
    linked to that result instead (unless forced); one whose key is running elsewhere waits.
+   A forced run's worker gets the run's creation time as ``fresh_after``: it reuses no stage
+   cache entry built before then (:class:`workers.cache.Cache`), so its stages run again.
 
 On start (:meth:`Dispatcher.recover`), attempts the last coordinator left ``running`` are
 adopted when their process (PID + start time) still lives, else finished from what their run
@@ -313,8 +315,9 @@ class Dispatcher:
         # thousands of such duplicates never hide the runs queued behind them
         marks = ",".join("?" * len(running_keys))
         waiting = f" AND (force = 1 OR key NOT IN ({marks}))" if running_keys else ""
-        queued = self.store.all("SELECT id, key, force, spec, dir, sweep_id FROM runs WHERE "
-                                f"status = 'queued'{waiting} ORDER BY queued_at, seq LIMIT ?",
+        queued = self.store.all("SELECT id, key, force, spec, dir, sweep_id, created_at FROM "
+                                f"runs WHERE status = 'queued'{waiting} ORDER BY queued_at, seq "
+                                "LIMIT ?",
                                 (*running_keys, free + 50))
         for run in queued:
             if free <= 0:
@@ -379,7 +382,7 @@ class Dispatcher:
         run_dir = self.data_dir / run["dir"]
         try:
             h = self.executor.start(run["id"], attempt_id, token, run["spec"], run_dir, slot,
-                                    self.wake)
+                                    self.wake, run["created_at"] if run["force"] else None)
         except OSError as exc:
             if storage_error(exc) is not None:  # a full disk: queue it again and back off
                 with self.store.tx() as c:

@@ -127,7 +127,10 @@ class Handle:
 
 class Executor(Protocol):
     def start(self, run_id: str, attempt_id: int, token: str, spec: dict, run_dir: Path,
-              slot: int, on_exit) -> Handle: ...
+              slot: int, on_exit, fresh_after: float | None = None) -> Handle:
+        """Start the attempt; ``fresh_after`` (a forced run's creation time): the worker
+        reuses no stage cache entry built before it (:class:`workers.cache.Cache`)."""
+        ...
 
     def adopt(self, run_id: str, attempt_id: int, pid: int | None, proc_start: int | None,
               run_dir: Path, started_at: float, offset: int, token: str = "") -> Handle | None:
@@ -155,7 +158,8 @@ class LocalExecutor:
         self.cores = ({i: cores[i * self.threads:(i + 1) * self.threads] for i in range(workers)}
                       if workers * self.threads <= len(cores) else {})
 
-    def start(self, run_id, attempt_id, token, spec, run_dir, slot, on_exit) -> Handle:
+    def start(self, run_id, attempt_id, token, spec, run_dir, slot, on_exit,
+              fresh_after=None) -> Handle:
         run_dir.mkdir(parents=True, exist_ok=True)
         # never the API token (or anything secret of the coordinator's): a worker's
         # environment is readable in /proc/PID/environ by its user
@@ -170,7 +174,8 @@ class LocalExecutor:
                 open(run_dir / "stderr.txt", "ab") as err:
             popen = subprocess.Popen(
                 [self.python, "-m", "workers.cli", "-", "--out", str(run_dir),
-                 "--cache", str(self.cache_dir), "--json"],
+                 "--cache", str(self.cache_dir), "--json",
+                 *(["--fresh-after", repr(fresh_after)] if fresh_after is not None else [])],
                 stdin=subprocess.PIPE, stdout=out, stderr=err, env=env, cwd=run_dir,
                 start_new_session=True, close_fds=True)
         started = time.time()

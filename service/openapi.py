@@ -116,7 +116,8 @@ def _schemas() -> dict:
                "runs_reused": {"type": "integer"}, "created_at": {"type": "number"},
                "finished_at": NUM_OR_NULL}
     run = {"id": {"type": "string"}, "sweep_id": {"type": "string"},
-           "key": {"type": "string"}, "status": STATUS, "reused_from": {"type": ["string", "null"]},
+           "key": {"type": "string"}, "status": STATUS, "force": {"type": "boolean"},
+           "reused_from": {"type": ["string", "null"]},
            "spec": _ref("RunSpec"), "attempts": {"type": "integer"},
            "progress": {"type": ["object", "null"]}, "metrics": {"type": ["object", "null"]},
            "error": {"type": ["object", "null"]}, "queued_at": NUM_OR_NULL,

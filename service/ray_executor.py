@@ -51,18 +51,19 @@ HEAD = "node:__internal_head__"  # Ray's resource of the head node: the supervis
 
 
 def _run(spec: dict, out: str, cache: str, token: str, attempt_id: int, supervisor,
-         threads: int) -> dict:
+         threads: int, fresh_after: float | None = None, heartbeat_s: float = 0.0) -> dict:
     """The Ray task: one attempt of one run, in a Ray worker process."""
     os.environ["C3DM_THREADS"] = str(threads)
     ctx = ray.get_runtime_context()
     supervisor.started.remote(token, os.getpid(), ctx.get_node_id())  # no round trip
     from c3dm.spec import SpecError
-    from workers.run import execute
+    from workers.run import execute, heartbeat
 
     seq = itertools.count()
     batch: list[dict] = []
     last = [time.monotonic()]
     pending: list = []
+    lock = threading.Lock()  # the heartbeat thread emits too
 
     def flush() -> None:
         if batch:
@@ -71,20 +72,23 @@ def _run(spec: dict, out: str, cache: str, token: str, attempt_id: int, supervis
         last[0] = time.monotonic()
 
     def emit(ev: dict) -> None:
-        batch.append({**ev, "seq": next(seq), "attempt": attempt_id})
-        if ev.get("event") != "progress" or time.monotonic() - last[0] > PUSH_EVERY_S:
-            flush()
+        with lock:
+            batch.append({**ev, "seq": next(seq), "attempt": attempt_id})
+            if ev.get("event") != "progress" or time.monotonic() - last[0] > PUSH_EVERY_S:
+                flush()
 
     Path(out).mkdir(parents=True, exist_ok=True)
     try:
-        metrics = execute(spec, out, cache, emit)
+        with heartbeat(emit, heartbeat_s):
+            metrics = execute(spec, out, cache, emit, fresh_after)
         result = {"rc": 0, "metrics": metrics}
     except SpecError as exc:
         emit({"event": "error", "t": time.time(), "message": f"bad spec: {exc.details}"})
         result = {"rc": 2, "metrics": None}
     except Exception as exc:  # the run failed: logged in its folder and its error event
         result = {"rc": 1, "metrics": None, "error": f"{type(exc).__name__}: {exc}"}
-    flush()
+    with lock:
+        flush()
     ray.get(pending)  # every event is with the supervisor before the result is
     return result
 
@@ -102,11 +106,12 @@ class Supervisor:
         self.lock = threading.Lock()
 
     def submit(self, token: str, attempt_id: int, spec: dict, out: str, cache: str,
-               cpus: float, threads: int) -> None:
+               cpus: float, threads: int, fresh_after: float | None = None,
+               heartbeat_s: float = 0.0) -> None:
         me = ray.get_runtime_context().current_actor
         ref = run_task.options(
             num_cpus=cpus, max_retries=0, retry_exceptions=False, name=f"c3dm-{token}",
-        ).remote(spec, out, cache, token, attempt_id, me, threads)
+        ).remote(spec, out, cache, token, attempt_id, me, threads, fresh_after, heartbeat_s)
         with self.lock:
             self._gc()
             self.runs[token] = {"ref": ref, "events": {}, "acked": 0, "pid": None,
@@ -192,11 +197,15 @@ class RayHandle(Handle):
 
 class RayExecutor:
     """Runs on a Ray cluster (``address``; None starts a private local one of ``workers``
-    x ``cpus_per_run`` CPUs) through the supervisor actor."""
+    x ``cpus_per_run`` CPUs) through the supervisor actor. Each task sends a heartbeat event
+    every ``heartbeat_s`` seconds (the local workers' ``$C3DM_HEARTBEAT_S``), so the
+    dispatcher's silence rule (``--heartbeat-timeout``) covers Ray runs alike: a task that
+    goes silent is cancelled and retried."""
 
     def __init__(self, cache_dir: Path, workers: int, address: str | None = None,
-                 cpus_per_run: float = 1.0, init_kwargs: dict | None = None):
-        self.cache_dir, self.cpus = Path(cache_dir), cpus_per_run
+                 cpus_per_run: float = 1.0, init_kwargs: dict | None = None,
+                 heartbeat_s: float = 60.0):
+        self.cache_dir, self.cpus, self.heartbeat_s = Path(cache_dir), cpus_per_run, heartbeat_s
         self.threads = max(1, int(cpus_per_run))
         if not ray.is_initialized():
             kw = {"namespace": NAMESPACE, "log_to_driver": False, "include_dashboard": False,
@@ -236,7 +245,8 @@ class RayExecutor:
                     cb()
 
     # -- the executor contract ------------------------------------------------------------
-    def start(self, run_id, attempt_id, token, spec, run_dir, slot, on_exit) -> RayHandle:
+    def start(self, run_id, attempt_id, token, spec, run_dir, slot, on_exit,
+              fresh_after=None) -> RayHandle:
         run_dir = Path(run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
         events = run_dir / "events.jsonl"
@@ -244,7 +254,8 @@ class RayExecutor:
         try:
             ray.get(self.supervisor.submit.remote(token, attempt_id, spec, str(run_dir),
                                                   str(self.cache_dir), self.cpus,
-                                                  self.threads), timeout=60)
+                                                  self.threads, fresh_after, self.heartbeat_s),
+                    timeout=60)
         except (ray.exceptions.RayError, TimeoutError) as exc:
             raise OSError(f"the Ray cluster did not take the run: {exc}") from None
         with self._lock:

@@ -13,7 +13,9 @@ coordinator killed mid-firing leaves either the whole firing or none of it.
 **What a rerun recomputes**: runs are keyed on the resolved spec plus the code and method
 versions (:func:`c3dm.spec.run_key`); a firing reuses every run whose key succeeded before
 and recomputes what a code or method change touched. ``force`` (the schedule's, or the
-sweep's own) reruns everything, to catch nondeterminism or a changed environment.
+sweep's own) reruns everything, every stage recomputed rather than read from the stage
+cache (the fresh entries replace the old: docs/runs-and-sweeps.md), to catch nondeterminism
+or a changed environment.
 
 **Missed slots** (the coordinator was down): one catch-up firing at start-up, for the latest
 missed slot, with the number of slots passed recorded in ``missed``; never one per slot. A

@@ -10,6 +10,14 @@ fails on the existing folder and its copy is discarded.
 
 Scratch state that must survive a crash (training checkpoints) lives in
 ``ROOT/<kind>/<key>.partial/`` and is written file by file with :func:`atomic_write`.
+
+**Fresh builds** (``Cache(root, fresh_after=T)``, what a forced run gets, ``T`` its creation
+time): an entry (or a checkpoint) built before ``T`` counts as missing, so the stage runs again
+and its result *replaces* the old entry (the old folder is renamed aside and deleted; run
+folders keep their hard links to its files). What was built at or after ``T`` (by another run
+of the same forced sweep, or by this run's own earlier attempt) is reused: a forced sweep
+computes each shared stage once, afresh. An entry's build time is its folder's mtime, set
+when it is published.
 """
 
 from __future__ import annotations
@@ -50,8 +58,13 @@ def atomic_json(path: Path, obj) -> None:
 
 
 class Cache:
-    def __init__(self, root: str | Path):
-        self.root = Path(root)
+    def __init__(self, root: str | Path, fresh_after: float | None = None):
+        self.root, self.fresh_after = Path(root), fresh_after
+
+    def fresh(self, path: Path) -> bool:
+        """Whether ``path`` (an entry or a checkpoint) may be reused: built at or after
+        ``fresh_after`` (always, without one)."""
+        return self.fresh_after is None or path.stat().st_mtime >= self.fresh_after
 
     def _dir(self, kind: str) -> Path:
         if kind not in KINDS:
@@ -66,9 +79,9 @@ class Cache:
         return self._dir(kind) / key
 
     def get(self, kind: str, key: str) -> Path | None:
-        """The complete entry for ``key``, or None."""
+        """The complete entry for ``key`` (built after ``fresh_after``), or None."""
         p = self.path(kind, key)
-        return p if p.is_dir() else None
+        return p if p.is_dir() and self.fresh(p) else None
 
     def partial(self, kind: str, key: str) -> Path:
         """``<key>.partial/``: crash-surviving scratch space for building ``key``."""
@@ -91,19 +104,27 @@ class Cache:
         """Build an entry with ``fill(tmp_dir)`` and publish it atomically.
 
         If the entry appeared meanwhile (another writer won), ours is discarded and theirs is
-        returned: one intact entry either way.
+        returned: one intact entry either way. A stale entry (built before ``fresh_after``) is
+        replaced by ours.
         """
         final = self.path(kind, key)
         tmp = Path(tempfile.mkdtemp(prefix=f".{key}.", dir=final.parent))
         tmp.chmod(0o755)
         try:
             fill(tmp)
+            os.utime(tmp)  # the entry's build time (Cache.fresh)
+            old = None
+            if final.is_dir() and not self.fresh(final):  # a forced run's fresh result
+                old = Path(tempfile.mkdtemp(prefix=f".{key}.stale.", dir=final.parent))
+                os.rename(final, old / "entry")
             try:
                 os.rename(tmp, final)
             except OSError as exc:
                 if exc.errno not in (errno.ENOTEMPTY, errno.EEXIST) or not final.is_dir():
                     raise
                 shutil.rmtree(tmp, ignore_errors=True)
+            if old is not None:
+                shutil.rmtree(old, ignore_errors=True)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise

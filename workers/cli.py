@@ -8,12 +8,10 @@ with ``--json``, which is what the coordinator reads. Exit status: 0 done, 1 the
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import sys
 import threading
-import time
 
 DEFAULT_CACHE = "var/cache"
 
@@ -34,6 +32,10 @@ def _arguments(p: argparse.ArgumentParser) -> None:
                         f"{DEFAULT_CACHE})")
     p.add_argument("--json", action="store_true",
                    help="print progress events as JSON lines (default when not a terminal)")
+    p.add_argument("--fresh-after", type=float, default=None, metavar="UNIX_SECONDS",
+                   help="reuse no cached stage built before this time: demos, training and "
+                        "evaluation run again, their results replacing the old entries (what "
+                        "the coordinator passes for a forced run: its creation time)")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override one spec field, or a policy setting as policy.NAME (VALUE "
                         "parsed as JSON, else a string); repeatable")
@@ -108,7 +110,7 @@ def cmd_run(args) -> int:
     except SpecError as exc:
         lines = "\n".join(f"  {d['path']}: {d['message']}" for d in exc.details)
         raise UsageError(f"invalid run spec {args.spec}:\n{lines}") from None
-    from workers.run import execute
+    from workers.run import execute, heartbeat
 
     as_json = args.json or not sys.stdout.isatty()
     if as_json:
@@ -124,11 +126,11 @@ def cmd_run(args) -> int:
             with lock:  # one line at a time: the heartbeat thread writes here too
                 events.write(line)
 
-        _heartbeat(emit)
     else:
         emit = _Bars()
     try:
-        metrics = execute(data, args.out, args.cache, emit)
+        with heartbeat(emit, _heartbeat_s() if as_json else None):
+            metrics = execute(data, args.out, args.cache, emit, args.fresh_after)
     except Exception as exc:  # the run failed: the reason is logged in the run folder
         print(f"c3dm run: failed: {type(exc).__name__}: {exc} (see {args.out}/log.txt)",
               file=sys.stderr)
@@ -143,24 +145,12 @@ def cmd_run(args) -> int:
     return 0
 
 
-def _heartbeat(emit) -> None:
-    """Under the coordinator (``$C3DM_HEARTBEAT_S`` set): a ``heartbeat`` event every that
-    many seconds from a daemon thread, so the coordinator tells a hung worker (no heartbeat:
-    the interpreter is stuck or stopped) from a slow one."""
+def _heartbeat_s() -> float | None:
+    """``$C3DM_HEARTBEAT_S``: set by the coordinator's local executor (else no heartbeat)."""
     try:
-        every = float(os.environ.get("C3DM_HEARTBEAT_S", "0"))
+        return float(os.environ.get("C3DM_HEARTBEAT_S", "0"))
     except ValueError:
-        return
-    if not every > 0:
-        return
-
-    def beat() -> None:
-        while True:
-            time.sleep(every)
-            with contextlib.suppress(OSError, ValueError):
-                emit({"event": "heartbeat", "t": round(time.time(), 3)})
-
-    threading.Thread(target=beat, name="heartbeat", daemon=True).start()
+        return None
 
 
 def main(argv=None) -> int:

@@ -24,8 +24,9 @@ when not on a terminal, the coordinator reads them) follow the typed schemas of
 
 An ``error`` event's ``reason`` (:func:`error_code`) is ``diverged`` when the loss went
 non-finite, ``no_space`` or ``out_of_memory`` for faults of the machine (the coordinator
-retries those), else ``run_failed``. Under the coordinator (``$C3DM_HEARTBEAT_S`` set),
-:mod:`workers.cli` also writes ``{"event": "heartbeat", "t": ...}`` every that many seconds.
+retries those), else ``run_failed``. Under the coordinator (``$C3DM_HEARTBEAT_S`` set for a
+local worker, the executor's setting for a Ray task) :func:`heartbeat` also sends
+``{"event": "heartbeat", "t": ...}`` every that many seconds.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ import io
 import json
 import math
 import subprocess
+import threading
 import time
 import traceback
 from collections.abc import Callable
@@ -85,6 +87,27 @@ def error_code(exc: BaseException) -> str:
     return "run_failed"
 
 
+@contextlib.contextmanager
+def heartbeat(emit: Emit, every: float | None):
+    """While in the block, ``{"event": "heartbeat", "t": ...}`` every ``every`` seconds from a
+    daemon thread (none when ``every`` is not positive), so the coordinator tells a hung worker
+    (no heartbeat: the interpreter is stuck or stopped) from a slow one. ``emit`` must be
+    safe to call from two threads."""
+    stop = threading.Event()
+
+    def beat() -> None:
+        while not stop.wait(every):
+            with contextlib.suppress(OSError, ValueError):
+                emit({"event": "heartbeat", "t": round(time.time(), 3)})
+
+    if every and every > 0:
+        threading.Thread(target=beat, name="heartbeat", daemon=True).start()
+    try:
+        yield
+    finally:
+        stop.set()
+
+
 class RunLog:
     """Human lines into ``log.txt`` and events to ``emit``, both stamped."""
 
@@ -106,8 +129,11 @@ class RunLog:
 
 
 def execute(spec: dict, out: str | Path, cache_root: str | Path,
-            emit: Emit | None = None) -> dict:
+            emit: Emit | None = None, fresh_after: float | None = None) -> dict:
     """Run ``spec`` (partial or resolved) into the folder ``out``; returns its metrics.
+
+    ``fresh_after`` (unix seconds; a forced run's creation time): reuse no stage entry built
+    before it (:class:`workers.cache.Cache`): demos, training and evaluation run again.
 
     Raises :class:`c3dm.spec.SpecError` for a bad spec (before anything is written) and lets
     other errors propagate after logging them to ``log.txt`` and emitting an ``error`` event.
@@ -119,9 +145,11 @@ def execute(spec: dict, out: str | Path, cache_root: str | Path,
     atomic_json(out / "spec.json", resolved)
     log = RunLog(out, key, emit)
     log.line(f"run {key}: {json.dumps(resolved, sort_keys=True)}")
+    if fresh_after is not None:
+        log.line(f"fresh: no stage built before {fresh_after} is reused")
     t0 = time.perf_counter()
     try:
-        metrics = _stages(resolved, key, keys, out, Cache(cache_root), log)
+        metrics = _stages(resolved, key, keys, out, Cache(cache_root, fresh_after), log)
         metrics["wall_seconds"] = round(time.perf_counter() - t0, 3)
         Metrics.model_validate(metrics)
         atomic_json(out / "metrics.json", metrics)
@@ -152,7 +180,7 @@ def _stages(r: dict, key: str, keys: dict, out: Path, cache: Cache, log: RunLog)
         if (entry / name).exists():
             link_or_copy(entry / name, out / name)
     metrics = json.loads((entry / "metrics.json").read_text())
-    metrics.update(run_key=key, evaluation_reused=reused)
+    metrics.update(run_key=key, evaluation_reused=reused, fresh_after=cache.fresh_after)
     return metrics
 
 
@@ -160,7 +188,7 @@ def _evaluate_into(tmp: Path, r: dict, keys: dict, cache: Cache, log: RunLog) ->
     """Build the evaluation entry: demos and model (cached stages), then the rollouts."""
     from workers.evaluate import evaluate
 
-    demos = _demos(r, keys["demos"], cache, log)
+    demos, demos_reused = _demos(r, keys["demos"], cache, log)
     policy, train_info, model_reused, model_dir = _model(r, keys["model"], demos, cache, log)
     link_or_copy(model_dir / "train.jsonl", tmp / "train.jsonl")
     log.event(event="stage", stage="eval", status="start")
@@ -173,7 +201,8 @@ def _evaluate_into(tmp: Path, r: dict, keys: dict, cache: Cache, log: RunLog) ->
         **result, "method_version": method(r["method"]).version,
         "train_seconds": train_info["seconds"], "train_images_per_s": train_info["images_per_s"],
         "train_steps": train_info["steps"], "final_loss": train_info["loss_last"],
-        "demos_used": len(demos), "model_reused": model_reused, "cache_keys": keys,
+        "demos_used": len(demos), "demos_reused": demos_reused, "model_reused": model_reused,
+        "cache_keys": keys,
         "code_version": CODE_VERSION,
     }
     atomic_json(tmp / "metrics.json", metrics)
@@ -205,7 +234,7 @@ def _demos(r: dict, key: str, cache: Cache, log: RunLog):
     log.line(f"demos {key}{' (reused)' if reused else ''}: {len(demos)} records")
     if len(demos) == 0:
         raise RuntimeError(f"the oracle produced no successful demonstration for {r['task']}")
-    return demos
+    return demos, reused
 
 
 def _model(r: dict, key: str, demos, cache: Cache, log: RunLog):
@@ -226,7 +255,7 @@ def _model(r: dict, key: str, demos, cache: Cache, log: RunLog):
                           r["seed"], epoch_steps=per_epoch)
         ckpt = cache.partial("models", key) / "checkpoint.pt"
         rows: list[dict] = []
-        if ckpt.exists():
+        if ckpt.exists() and cache.fresh(ckpt):
             state = torch.load(ckpt, map_location="cpu", weights_only=False)
             trainer.load_state_dict(state["trainer"])
             rows = state["epochs"]

@@ -165,3 +165,44 @@ def test_time_limit_stops_the_run(server):
     attempt = full["attempt_list"][0]
     assert attempt["status"] == "timeout" and len(full["attempt_list"]) == 1
     assert not same_process(attempt["pid"], attempt["proc_start"])
+
+
+def test_a_forced_rerun_recomputes_its_stages_and_replaces_the_cache(server):
+    """``force``: real workers run demos, training and evaluation again instead of reading
+    the stage cache; each stage the forced sweep's runs share is computed once, afresh; the
+    fresh entries replace the old ones, and the earlier run's folder keeps its own files."""
+    srv = server(workers=2)
+    _, _, first = srv.post("/sweeps", _sweep("once"), expect=201)
+    srv.wait_sweep(first["id"])
+    [old] = srv.runs(first["id"])
+    keys = old["metrics"]["cache_keys"]
+    model = srv.data_dir / "cache" / "models" / keys["model"] / "model.pt"
+    before = model.stat()
+    old_dir = srv.data_dir / "runs" / old["id"]
+    old_metrics = (old_dir / "metrics.json").read_text()
+    # the same run forced, and an evaluation-only variant beside it: one training, afresh
+    _, _, forced = srv.post("/sweeps", _sweep("forced", grid={"timesteps": [10, 3]},
+                                              force=True), expect=201)
+    assert forced["runs_new"] == 2 and forced["runs_reused"] == 0
+    assert srv.wait_sweep(forced["id"])["status"] == "succeeded"
+    runs = {r["spec"]["timesteps"]: r for r in srv.runs(forced["id"])}
+    assert runs[10]["key"] == old["key"] and runs[10]["reused_from"] is None
+    for r in runs.values():  # the run row records it: forced, every stage since its creation
+        m = r["metrics"]
+        assert r["force"] and r["attempts"] == 1 and not m["evaluation_reused"]
+        assert m["fresh_after"] == forced["created_at"] > before.st_mtime
+    assert sorted(r["metrics"]["model_reused"] for r in runs.values()) == [False, True]
+    assert sorted(r["metrics"]["demos_reused"] for r in runs.values()) == [False, True]
+    trained = [r for r in runs.values() if not r["metrics"]["model_reused"]]
+    statuses = [(e["stage"], e["status"]) for e in _events(srv, trained[0]["id"])
+                if e["event"] == "stage"]
+    assert ("demos", "start") in statuses and ("train", "start") in statuses
+    assert ("train", "done") in statuses and ("eval", "done") in statuses
+    assert not [s for s in statuses if s[1] == "cached"]
+    after = model.stat()  # the fresh model replaced the cached one
+    assert after.st_ino != before.st_ino and after.st_mtime > before.st_mtime
+    assert (old_dir / "metrics.json").read_text() == old_metrics
+    assert (old_dir / "train.jsonl").stat().st_size > 0  # its hard links outlive the entry
+    # an unforced sweep reuses the fresh result: linked at submission, nothing runs
+    _, _, later = srv.post("/sweeps", _sweep("later"), expect=201)
+    assert (later["runs_new"], later["runs_reused"]) == (0, 1)

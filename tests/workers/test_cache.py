@@ -74,3 +74,24 @@ def test_keys_must_be_hex_and_atomic_write_replaces(tmp_path):
     atomic_write(target, "one")
     atomic_write(target, "two")
     assert target.read_text() == "two" and os.listdir(target.parent) == ["f.json"]
+
+
+def test_a_fresh_build_replaces_an_older_entry_and_is_reused_after(tmp_path):
+    """``fresh_after`` (a forced run's creation time): an entry built before it is rebuilt and
+    replaced; one built at or after it (by the same forced sweep) is reused."""
+    def fill(tag):
+        return lambda tmp: (tmp / "tag").write_text(tag)
+
+    old, reused = Cache(tmp_path).build("models", KEY, fill("old"))
+    assert not reused
+    kept = tmp_path / "kept"
+    os.link(old / "tag", kept)  # a run folder's hard link to the old entry's file
+    forced = time.time()
+    entry, reused = Cache(tmp_path, fresh_after=forced).build("models", KEY, fill("new"))
+    assert not reused and (entry / "tag").read_text() == "new" and entry == old
+    assert entry.stat().st_mtime >= forced
+    again, reused = Cache(tmp_path, fresh_after=forced).build("models", KEY, fill("third"))
+    assert reused and (again / "tag").read_text() == "new"  # built by the forced sweep
+    assert Cache(tmp_path).build("models", KEY, fill("x"))[1]  # unforced runs reuse it
+    assert kept.read_text() == "old"  # the earlier run's files are intact
+    assert sorted(p.name for p in (tmp_path / "models").iterdir()) == [KEY, f"{KEY}.lock"]
