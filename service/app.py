@@ -240,6 +240,7 @@ class App:
                                    config.clock, config.schedule_tick_s, config.time_limit_s)
         self.server: ThreadingHTTPServer | None = None
         self._thread: threading.Thread | None = None
+        self._closed = False
 
     def start(self, dispatch: bool = True) -> tuple[str, int]:
         """Recover, start dispatching and listen; returns the bound (host, port)."""
@@ -255,6 +256,11 @@ class App:
         return self.server.server_address[:2]
 
     def close(self, kill_workers: bool = True) -> None:
+        """Stop serving, scheduling and dispatching (killing the workers unless told not to);
+        a second call does nothing."""
+        if self._closed:
+            return
+        self._closed = True
         if self.server is not None:
             self.server.shutdown()
             self.server.server_close()

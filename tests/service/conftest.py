@@ -25,22 +25,30 @@ def server(tmp_path):
 
 @pytest.fixture
 def app_server(tmp_path):
-    """A coordinator in this process (a thread), without workers unless asked: for the API."""
+    """``make(workers=0, token=None, dispatch=True, name=None, executor=None, teardown=None,
+    **config)``: a coordinator in this process (a thread), without workers unless asked, on
+    ``tmp_path/name`` (a second call on one name is a restart, or a second coordinator on
+    that folder). At the end each app still open is closed, then ``teardown(app)`` runs (say,
+    ``executor.close(disconnect=False)`` for a Ray executor the test made) and the workers
+    its folder recorded are killed."""
     from service.app import App, Config
 
     apps = []
 
-    def make(workers: int = 0, token: str | None = None, dispatch: bool = True, **kw):
-        app = App(Config(port=0, data_dir=tmp_path / f"app{len(apps)}", workers=workers,
-                         token=token, **kw))
+    def make(workers: int = 0, token: str | None = None, dispatch: bool = True,
+             name: str | None = None, executor=None, teardown=None, **kw):
+        app = App(Config(port=0, data_dir=tmp_path / (name or f"app{len(apps)}"),
+                         workers=workers, token=token, **kw), executor=executor)
+        apps.append((app, teardown))
         host, port = app.start(dispatch=dispatch)
         app.base = f"http://{host}:{port}"
-        apps.append(app)
         return app
 
     yield make
-    for app in apps:
+    for app, teardown in apps:
         app.close()
+        if teardown is not None:
+            teardown(app)
         kill_recorded_workers(app.data_dir)
 
 

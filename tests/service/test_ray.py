@@ -2,14 +2,18 @@
 
 A sweep with a cancelled run and a Ray worker killed under a run, every run recorded once; a
 restarted coordinator re-attaching to a run still going on the cluster; a node lost under a
-run, which the coordinator retries on the node left.
+run, which the coordinator retries on the node left; a Ray task gone silent (its worker
+stopped: no event, no heartbeat) cancelled past ``--heartbeat-timeout`` and retried.
 """
 
 from __future__ import annotations
 
+import contextlib
+import json
 import os
 import signal
 import sqlite3
+from pathlib import Path
 
 import pytest
 from svc_helpers import TINY, call, wait_for
@@ -19,26 +23,19 @@ ray = pytest.importorskip("ray")
 
 
 @pytest.fixture
-def ray_app(tmp_path, ray_cluster):
-    from service.app import App, Config
+def ray_app(app_server, ray_cluster, tmp_path):
+    """conftest's ``app_server`` on ``tmp_path/data`` with a Ray executor on the test cluster
+    (its teardown closes the executor, keeping this process's Ray connection)."""
     from service.ray_executor import RayExecutor
 
-    apps = []
+    def make(workers=2, heartbeat_timeout_s=300.0):
+        ex = RayExecutor(tmp_path / "data" / "cache", workers, ray_cluster.address,
+                         heartbeat_s=heartbeat_timeout_s / 5)
+        return app_server(workers, name="data", executor=ex, schedules=False,
+                          heartbeat_timeout_s=heartbeat_timeout_s,
+                          teardown=lambda app: app.executor.close(disconnect=False))
 
-    def make(workers=2):
-        ex = RayExecutor(tmp_path / "data" / "cache", workers, address=ray_cluster.address)
-        app = App(Config(port=0, data_dir=tmp_path / "data", workers=workers,
-                         schedules=False), executor=ex)
-        host, port = app.start()
-        app.base = f"http://{host}:{port}"
-        apps.append(app)
-        return app
-
-    yield make
-    for app in apps:
-        if app.server is not None:
-            app.close()
-        app.executor.close(disconnect=False)
+    return make
 
 
 def _get(app, path):
@@ -118,7 +115,6 @@ def test_a_restarted_coordinator_reattaches_to_a_ray_run(ray_app, ray_cluster):
     run, token = wait_for(lambda: _training_run(app, sweep["id"]), 180, 0.2, "training")
     app.close(kill_workers=False)  # the coordinator goes; the run goes on on the cluster
     app.executor.close()
-    app.server = None
     from service.ray_executor import NAMESPACE, SUPERVISOR
 
     ray.init(address=ray_cluster.address, namespace=NAMESPACE, log_to_driver=False)
@@ -153,3 +149,31 @@ def test_a_lost_node_sends_its_run_to_the_retry_path(ray_app, ray_cluster):
         assert _where(app, retry["token"])["node"] != node_id  # on the node left
     finally:
         ray_cluster.add_node(**ray_cluster.workers_args)  # the next tests get two nodes
+
+
+def test_a_silent_ray_task_is_cancelled_and_retried(ray_app):
+    """The local workers' heartbeat rule covers Ray: a task that sends nothing (its worker
+    stopped with SIGSTOP: no event, no heartbeat) for the timeout is cancelled
+    (``ray.cancel(force=True)``) and goes to the retry path; a healthy one, beating, is not."""
+    app = ray_app(workers=1, heartbeat_timeout_s=5)
+    sweep = _post(app, "/sweeps", {"name": "silent", "base": {**TINY, "epochs": 40}})
+    run, token = wait_for(lambda: _training_run(app, sweep["id"]), 180, 0.2, "training")
+    pid = _where(app, token)["pid"]
+    assert b"ray::" in Path(f"/proc/{pid}/cmdline").read_bytes()  # the test cluster's worker
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        done = _wait(app, sweep["id"])
+    finally:  # never leave a stopped worker behind (only if it is still that Ray worker)
+        with contextlib.suppress(OSError):
+            if b"ray::" in Path(f"/proc/{pid}/cmdline").read_bytes():
+                os.kill(pid, signal.SIGKILL)
+    assert done["status"] == "succeeded", _get(app, f"/runs/{run['id']}")
+    first, last = _get(app, f"/runs/{run['id']}")["attempt_list"]
+    assert first["status"] == "crashed" and "sent nothing" in first["reason"], first
+    assert last["status"] == "succeeded"
+    heartbeats = [e for e in _get(app, f"/runs/{run['id']}/events?limit=1000")["items"]
+                  if e["event"] == "heartbeat"]
+    assert heartbeats == []  # proof of life only, never stored
+    beats = [json.loads(line) for line in (app.data_dir / "runs" / run["id"] / "events.jsonl")
+             .read_text().splitlines()]
+    assert any(e["event"] == "heartbeat" for e in beats)  # they came through Ray

@@ -15,7 +15,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from zoneinfo import ZoneInfo
 
 import pytest
-from svc_helpers import TINY, call, kill_recorded_workers, wait_for
+from svc_helpers import TINY, call, wait_for
 
 PARIS = ZoneInfo("Europe/Paris")
 SWEEP = {"name": "nightly-tiny", "base": TINY, "seeds": [0]}
@@ -33,32 +33,14 @@ class Clock:
 
 
 @pytest.fixture
-def coordinator(tmp_path):
-    """``make(clock, name, workers, dispatch)``: an App on ``tmp_path/name`` (reusable: a
-    second call on the same name is a restart, or a second coordinator on that folder)."""
-    from service.app import App, Config
+def coordinator(app_server):
+    """``make(clock, name, workers, dispatch, sweeps_dir)``: conftest's ``app_server`` on
+    ``tmp_path/name`` with the test's clock and the scheduler's own pass set to an hour."""
 
-    apps = []
+    def make(clock, name="data", workers=1, **kw):
+        return app_server(workers, name=name, clock=clock, schedule_tick_s=3600, **kw)
 
-    def make(clock, name="data", workers=1, dispatch=True, sweeps_dir=None):
-        kw = {"sweeps_dir": sweeps_dir} if sweeps_dir else {}
-        app = App(Config(port=0, data_dir=tmp_path / name, workers=workers, clock=clock,
-                         schedule_tick_s=3600, **kw))
-        host, port = app.start(dispatch=dispatch)
-        app.base = f"http://{host}:{port}"
-        apps.append(app)
-        return app
-
-    yield make
-    for app in apps:
-        if app.server is not None:
-            app.close()
-        kill_recorded_workers(app.data_dir)
-
-
-def _close(app) -> None:
-    app.close()
-    app.server = None
+    return make
 
 
 def _ok(app, method, path, body=None, expect=200):
@@ -135,12 +117,12 @@ def test_fires_on_time_once_across_coordinators_and_restarts(coordinator, tmp_pa
         t.join()
     fired = [f for r in results for f in r]
     assert len(fired) == 1 and fired[0]["trigger"] == "cron"
-    _close(other)
+    other.close()
     second = _wait_sweep(app, fired[0]["sweep_id"])
     assert second["runs_reused"] == 1 and second["runs_new"] == 0  # nothing changed: reused
 
     # down for three days and a bit: one catch-up firing at start-up, not one per slot
-    _close(app)
+    app.close()
     clock.set(datetime(2027, 3, 5, 9, 30, tzinfo=PARIS))
     app = coordinator(clock)  # start() passes once before answering
     firings = _ok(app, "GET", f"/schedules/{sid}")["firings"]
@@ -149,7 +131,7 @@ def test_fires_on_time_once_across_coordinators_and_restarts(coordinator, tmp_pa
     assert firings[0]["slot_at"] == datetime(2027, 3, 3, 3, 0, tzinfo=PARIS).timestamp()
     assert app.scheduler.tick() == []
     # a restart between two slots loses nothing: the next slot fires once, on time
-    _close(app)
+    app.close()
     clock.set(datetime(2027, 3, 6, 3, 0, 5, tzinfo=PARIS))
     app = coordinator(clock)
     firings = _ok(app, "GET", f"/schedules/{sid}")["firings"]
