@@ -15,8 +15,11 @@ the local executor adopts processes.
 **Events and results travel through Ray**: the task pushes its progress events (numbered,
 ``seq``) to the supervisor; the coordinator pulls them (``poll``) and appends them to the run
 folder's ``events.jsonl`` on its own disk, acknowledging what it wrote; the task's return
-value carries the outcome (exit status 0 / 1 / 2 as the CLI's) and the metrics, which the
-coordinator writes to ``metrics.json`` if the shared folder did not bring it. A crash of
+value carries the outcome (exit status 0 / 1 / 2 as the CLI's), the metrics, which the
+coordinator writes to ``metrics.json`` if the shared folder did not bring it, and the events
+not pushed yet (the ``done`` or ``error`` event among them), and the coordinator's waiter
+thread, blocked in the supervisor's ``wait``, gets all of it in the reply that tells it the
+task ended: a run's end costs one round trip, not three (push, poll, outcome). A crash of
 the Ray worker or a lost node makes the task fail: the attempt ends with no exit status and
 goes into the coordinator's retry path. Cancel is ``ray.cancel(ref, force=True)``.
 
@@ -47,13 +50,30 @@ NAMESPACE = "c3dm"
 SUPERVISOR = "c3dm-supervisor"
 FINISHED_TTL_S = 3600.0  # how long the supervisor remembers a finished attempt
 PUSH_EVERY_S = 0.2
+WAIT_S = 60.0  # how long one supervisor.wait call blocks before the coordinator renews it
+# the supervisor's threads for those calls (Ray starts them all up front): attempts beyond
+# this many are still seen to end, at the dispatcher's next poll instead of at once
+WAITERS = 128
 HEAD = "node:__internal_head__"  # Ray's resource of the head node: the supervisor lives there
 
 
-def _run(spec: dict, out: str, cache: str, token: str, attempt_id: int, supervisor,
+_supervisors: dict[str, object] = {}  # in a Ray worker: the supervisor's handle, by actor id
+
+
+def _supervisor(actor_id: str):
+    """The supervisor, looked up by name once per worker process: an actor handle passed as
+    a task argument costs each task ~2 ms to (de)serialise."""
+    if actor_id not in _supervisors:
+        _supervisors.clear()
+        _supervisors[actor_id] = ray.get_actor(SUPERVISOR, namespace=NAMESPACE)
+    return _supervisors[actor_id]
+
+
+def _run(spec: dict, out: str, cache: str, token: str, attempt_id: int, supervisor_id: str,
          threads: int, fresh_after: float | None = None, heartbeat_s: float = 0.0) -> dict:
     """The Ray task: one attempt of one run, in a Ray worker process."""
     os.environ["C3DM_THREADS"] = str(threads)
+    supervisor = _supervisor(supervisor_id)
     ctx = ray.get_runtime_context()
     supervisor.started.remote(token, os.getpid(), ctx.get_node_id())  # no round trip
     from c3dm.spec import SpecError
@@ -74,6 +94,8 @@ def _run(spec: dict, out: str, cache: str, token: str, attempt_id: int, supervis
     def emit(ev: dict) -> None:
         with lock:
             batch.append({**ev, "seq": next(seq), "attempt": attempt_id})
+            if ev.get("event") in ("done", "error"):
+                return  # the last events travel with the result (no push, no round trip)
             if ev.get("event") != "progress" or time.monotonic() - last[0] > PUSH_EVERY_S:
                 flush()
 
@@ -87,31 +109,34 @@ def _run(spec: dict, out: str, cache: str, token: str, attempt_id: int, supervis
         result = {"rc": 2, "metrics": None}
     except Exception as exc:  # the run failed: logged in its folder and its error event
         result = {"rc": 1, "metrics": None, "error": f"{type(exc).__name__}: {exc}"}
+    ray.get(pending)  # every pushed event is with the supervisor before the result is
     with lock:
-        flush()
-    ray.get(pending)  # every event is with the supervisor before the result is
+        result["events"] = list(batch)  # the rest, the done or error event among them
     return result
 
 
 run_task = ray.remote(max_retries=0)(_run)
 
 
-@ray.remote(num_cpus=0, max_restarts=0, max_task_retries=0)
+@ray.remote(num_cpus=0, max_restarts=0, max_task_retries=0,
+            concurrency_groups={"wait": WAITERS})
 class Supervisor:
     """Owns the run tasks; holds each attempt's events until the coordinator acknowledges
-    them. Threaded (``max_concurrency``): pushes, polls and cancels do not wait on each other."""
+    them. Threaded (``max_concurrency``): pushes, polls and cancels do not wait on each other,
+    and each running attempt's ``wait`` blocks a thread of its own group."""
 
     def __init__(self):
         self.runs: dict[str, dict] = {}
         self.lock = threading.Lock()
+        self.actor_id = ray.get_runtime_context().get_actor_id()
 
     def submit(self, token: str, attempt_id: int, spec: dict, out: str, cache: str,
                cpus: float, threads: int, fresh_after: float | None = None,
                heartbeat_s: float = 0.0) -> None:
-        me = ray.get_runtime_context().current_actor
         ref = run_task.options(
             num_cpus=cpus, max_retries=0, retry_exceptions=False, name=f"c3dm-{token}",
-        ).remote(spec, out, cache, token, attempt_id, me, threads, fresh_after, heartbeat_s)
+        ).remote(spec, out, cache, token, attempt_id, self.actor_id, threads, fresh_after,
+                 heartbeat_s)
         with self.lock:
             self._gc()
             self.runs[token] = {"ref": ref, "events": {}, "acked": 0, "pid": None,
@@ -137,10 +162,14 @@ class Supervisor:
             r["acked"] = max(r["acked"], acked)
             for s in [s for s in r["events"] if s < r["acked"]]:
                 del r["events"][s]
-            ref = r["ref"]
-        if r["result"] is None and ray.wait([ref], timeout=0)[0]:
-            r["result"] = self._outcome(ref)
-            r["finished"] = time.time()
+        return self._state(r)
+
+    def _state(self, r: dict) -> dict:
+        if r["result"] is None and ray.wait([r["ref"]], timeout=0)[0]:
+            result = self._outcome(r["ref"])
+            with self.lock:
+                r["events"].update({ev["seq"]: ev for ev in result.pop("events", ())})
+                r["result"], r["finished"] = result, time.time()
         with self.lock:
             events, s = [], r["acked"]
             while s in r["events"]:
@@ -167,17 +196,18 @@ class Supervisor:
         ray.cancel(r["ref"], force=True)
         return True
 
-    def wait(self, tokens: list[str], timeout: float) -> list[str]:
-        """Block up to ``timeout`` s until one of these attempts' tasks is over; returns the
-        tokens of those that are (unknown tokens count as over)."""
+    @ray.method(concurrency_group="wait")
+    def wait(self, token: str, timeout: float) -> dict | None:
+        """Block up to ``timeout`` s until this attempt's task is over, then return what
+        :meth:`poll` would, so the coordinator learns the outcome in the reply that says the
+        task ended (None: still running). Its own thread pool: one blocked call per attempt
+        never holds up pushes, polls or cancels."""
         with self.lock:
-            refs = {t: self.runs[t]["ref"] for t in tokens if t in self.runs}
-        gone = [t for t in tokens if t not in refs]
-        if gone or not refs:
-            return gone
-        ready, _ = ray.wait(list(refs.values()), num_returns=1, timeout=timeout)
-        ready_ids = {r.hex() for r in ready}
-        return [t for t, r in refs.items() if r.hex() in ready_ids]
+            r = self.runs.get(token)
+        if r is None:
+            return {"known": False}
+        ready, _ = ray.wait([r["ref"]], timeout=timeout)
+        return self._state(r) if ready else None
 
     def ping(self) -> str:
         return ray.get_runtime_context().get_node_id()
@@ -219,30 +249,29 @@ class RayExecutor:
             name=SUPERVISOR, namespace=NAMESPACE, lifetime="detached", get_if_exists=True,
             max_concurrency=64, resources={HEAD: 0.001}).remote()
         ray.get(self.supervisor.ping.remote(), timeout=120)
-        # a waiter thread wakes the dispatcher the moment a task ends (not at its next tick)
-        self._on_exit: dict[str, object] = {}
+        # each attempt has a supervisor.wait call out, whose reply (the task ended, with its
+        # outcome and last events) wakes the dispatcher at once and is what the next poll()
+        # reads: no polling loop, no round trip after the task ends but that reply
+        self._ready: dict[str, dict] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
-        self._waiter = threading.Thread(target=self._wait_loop, name="ray-waiter", daemon=True)
-        self._waiter.start()
 
-    def _wait_loop(self) -> None:
-        while not self._stop.is_set():
-            with self._lock:
-                tokens = list(self._on_exit)
-            if not tokens:
-                self._stop.wait(0.05)
-                continue
+    def _watch(self, token: str, on_exit) -> None:
+        def ended(future) -> None:
+            if self._stop.is_set():
+                return
             try:
-                done = ray.get(self.supervisor.wait.remote(tokens, 0.5), timeout=30)
+                state = future.result()
             except Exception:  # disconnected or the supervisor is gone: poll() will tell
-                self._stop.wait(0.5)
-                continue
-            for token in done:
-                with self._lock:
-                    cb = self._on_exit.pop(token, None)
-                if cb is not None:
-                    cb()
+                return
+            if state is None:  # still running: renew the call (from a thread of ours)
+                threading.Thread(target=self._watch, args=(token, on_exit), daemon=True).start()
+                return
+            with self._lock:
+                self._ready[token] = state
+            on_exit()
+
+        self.supervisor.wait.remote(token, WAIT_S).future().add_done_callback(ended)
 
     # -- the executor contract ------------------------------------------------------------
     def start(self, run_id, attempt_id, token, spec, run_dir, slot, on_exit,
@@ -258,8 +287,7 @@ class RayExecutor:
                     timeout=60)
         except (ray.exceptions.RayError, TimeoutError) as exc:
             raise OSError(f"the Ray cluster did not take the run: {exc}") from None
-        with self._lock:
-            self._on_exit[token] = on_exit
+        self._watch(token, on_exit)
         return RayHandle(run_id, attempt_id, 0, 0, run_dir, time.time(), offset, token=token)
 
     def adopt(self, run_id, attempt_id, pid, proc_start, run_dir, started_at, offset,
@@ -278,8 +306,12 @@ class RayExecutor:
             return True
         if handle.exited_at is not None:
             return True
+        with self._lock:
+            state = self._ready.pop(handle.token, None)
         try:
-            state = ray.get(self.supervisor.poll.remote(handle.token, handle.acked), timeout=30)
+            if state is None:
+                state = ray.get(self.supervisor.poll.remote(handle.token, handle.acked),
+                                timeout=30)
         except (ray.exceptions.RayError, TimeoutError) as exc:
             log.warning("run %s: the Ray supervisor is unreachable (%s): attempt lost",
                         handle.run_id, exc)
@@ -287,10 +319,11 @@ class RayExecutor:
         if not state["known"]:
             handle.exit_code, handle.exited_at = None, time.time()
             return True
-        if state["events"]:
+        events = [ev for ev in state["events"] if ev["seq"] >= handle.acked]
+        if events:  # (the waiter's state may repeat events this handle has written)
             with open(handle.run_dir / "events.jsonl", "ab") as f:
-                f.write(b"".join(json.dumps(ev).encode() + b"\n" for ev in state["events"]))
-            handle.acked = state["events"][-1]["seq"] + 1
+                f.write(b"".join(json.dumps(ev).encode() + b"\n" for ev in events))
+            handle.acked = events[-1]["seq"] + 1
         handle.node = state["node"]
         result = state["result"]
         if result is None:
@@ -311,7 +344,6 @@ class RayExecutor:
         """Stop watching and disconnect (the supervisor and its runs go on: a next coordinator
         re-attaches); ``disconnect=False`` keeps this process's Ray connection for others."""
         self._stop.set()
-        self._waiter.join(timeout=35)
         if disconnect and ray.is_initialized():
             ray.shutdown()
 

@@ -138,6 +138,7 @@ def execute(spec: dict, out: str | Path, cache_root: str | Path,
     Raises :class:`c3dm.spec.SpecError` for a bad spec (before anything is written) and lets
     other errors propagate after logging them to ``log.txt`` and emitting an ``error`` event.
     """
+    t0 = time.perf_counter()  # wall_seconds: the whole run but writing metrics.json
     resolved = resolve(spec)
     key, keys = run_key(resolved), stage_keys(resolved)
     out = Path(out)
@@ -147,7 +148,6 @@ def execute(spec: dict, out: str | Path, cache_root: str | Path,
     log.line(f"run {key}: {json.dumps(resolved, sort_keys=True)}")
     if fresh_after is not None:
         log.line(f"fresh: no stage built before {fresh_after} is reused")
-    t0 = time.perf_counter()
     try:
         metrics = _stages(resolved, key, keys, out, Cache(cache_root, fresh_after), log)
         metrics["wall_seconds"] = round(time.perf_counter() - t0, 3)
