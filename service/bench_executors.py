@@ -5,9 +5,11 @@ Per run, from the store and the run's events: ``start_lag`` (the attempt spawned
 event: for local, a new interpreter importing torch; for Ray, task submission, scheduling and
 the first event's trip through the supervisor), ``end_lag`` (the ``done`` event -> the result
 recorded: the dispatcher's poll) and ``overhead`` = the attempt's span less the worker's own
-``wall_seconds``. Each executor runs the sweep twice: cold, then ``force``d (fresh runs whose
-stages come from the cache, so almost all that is left is the executor's own cost, and Ray's
-worker processes are warm).
+``wall_seconds``. Each executor runs the sweep twice: cold, then with the next seeds (new
+runs, computed in full, with Ray's worker processes warm: torch imported); ``ray_overhead_ms``
+is the warm Ray runs' median overhead, what Ray adds to a run (a local run's overhead also
+holds a new interpreter's start, which Ray's warm workers do not pay, so the difference of the
+two, ``ray_minus_local_overhead_ms``, is negative).
 """
 
 from __future__ import annotations
@@ -79,12 +81,13 @@ def run_bench(runs: int = 4, workers: int = 2) -> dict:
         try:
             body = {"name": f"bench-{kind}", "base": TINY, "seeds": list(range(runs))}
             _, cold = _sweep(app, body)
-            _, warm = _sweep(app, {**body, "force": True})
+            _, warm = _sweep(app, {**body, "seeds": list(range(runs, 2 * runs))})
             out[kind] = {"cold": cold, "warm": warm}
         finally:
             app.close()
             if kind == "ray":
                 ex.close()  # and the private Ray this process started
     warm_l, warm_r = out["local"]["warm"], out["ray"]["warm"]
+    out["ray_overhead_ms"] = warm_r["overhead_ms"]
     out["ray_minus_local_overhead_ms"] = round(warm_r["overhead_ms"] - warm_l["overhead_ms"], 1)
     return out

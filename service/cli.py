@@ -492,5 +492,6 @@ def cmd_bench_executors(args) -> int:
             print(f"{kind:5} {phase}: sweep {m['wall_s']:.2f} s for {m['runs']} runs; per run: "
                   f"overhead {m['overhead_ms']} ms (start {m['start_lag_ms']} ms, end "
                   f"{m['end_lag_ms']} ms), the run itself {m['run_wall_ms']} ms")
-    print(f"Ray - local overhead per run (warm): {r['ray_minus_local_overhead_ms']} ms")
+    print(f"Ray's overhead per run (warm): {r['ray_overhead_ms']} ms; Ray - local: "
+          f"{r['ray_minus_local_overhead_ms']} ms")
     return 0
