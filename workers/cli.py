@@ -169,4 +169,9 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    # every file of the run is written (atomically, synced) and closed by now: skip the
+    # interpreter's teardown, which with torch loaded takes 1-3 s after the run's last event
+    os._exit(code)
