@@ -181,12 +181,12 @@ def test_a_forced_rerun_recomputes_its_stages_and_replaces_the_cache(server):
     old_dir = srv.data_dir / "runs" / old["id"]
     old_metrics = (old_dir / "metrics.json").read_text()
     # the same run forced, and an evaluation-only variant beside it: one training, afresh
-    _, _, forced = srv.post("/sweeps", _sweep("forced", grid={"timesteps": [10, 3]},
+    _, _, forced = srv.post("/sweeps", _sweep("forced", grid={"timesteps": [1, 3]},
                                               force=True), expect=201)
     assert forced["runs_new"] == 2 and forced["runs_reused"] == 0
     assert srv.wait_sweep(forced["id"])["status"] == "succeeded"
     runs = {r["spec"]["timesteps"]: r for r in srv.runs(forced["id"])}
-    assert runs[10]["key"] == old["key"] and runs[10]["reused_from"] is None
+    assert runs[1]["key"] == old["key"] and runs[1]["reused_from"] is None
     for r in runs.values():  # the run row records it: forced, every stage since its creation
         m = r["metrics"]
         assert r["force"] and r["attempts"] == 1 and not m["evaluation_reused"]
