@@ -179,6 +179,13 @@ class ImageFrame:
     def hr_size(self) -> int:
         return self.size * self.hr_factor
 
+    def metres_per_px(self, window: float = 1.0) -> float:
+        """What a view of the window of half-side ``window`` (grid units: 1 is the whole
+        image, C3DM's last zoom window is ``zoom_ratio``) resolves, in world units per pixel:
+        its ``size`` output pixels or the high-resolution source's, whichever is coarser."""
+        side = self.size / math.sqrt(abs(np.linalg.det(self.matrix[:2, :2])))
+        return max(window * side / self.size, side / self.hr_size)
+
     @property
     def matrix(self) -> np.ndarray:
         return np.asarray(self.img_T_real, np.float64)

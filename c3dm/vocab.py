@@ -66,7 +66,10 @@ class TaskInfo:
     distractor sets it takes (empty: none); ``metrics``: its per-episode metrics besides
     success and reward (averaged into ``metrics.json``); ``train_score``: score the trained
     policy on its own training episodes too (cheap tasks only: ``train_success_rate``);
-    ``metres_per_unit``: how the error metrics read the task's world units.
+    ``metres_per_unit``: how the error metrics read the task's world units; ``tolerance_m``:
+    the tightest positional tolerance its success test leaves (measured with the oracle,
+    ``docs/tasks.md``), ``paper_tolerance_m``: the paper's figure for the task (its task
+    table), None where there is none.
     """
 
     name: str
@@ -78,6 +81,8 @@ class TaskInfo:
     metrics: tuple[str, ...] = ()
     train_score: bool = False
     metres_per_unit: float = 1.0
+    tolerance_m: float | None = None
+    paper_tolerance_m: float | None = None
     splits: SeedSplits = field(default_factory=SeedSplits)
 
     @property
@@ -91,13 +96,16 @@ TASKS: dict[str, TaskInfo] = {t.name: t for t in (
              observations=(), train_score=True, metres_per_unit=0.25,
              metrics=("pos_ok", "yaw_ok", "place_pos_ok", "pos_err_px", "yaw_err_deg")),
     TaskInfo("place-red-in-green", "place-red-in-green",
-             f"{_SIM}.place_red_in_green:PlaceRedInGreen", distractors=DISTRACTOR_SETS),
+             f"{_SIM}.place_red_in_green:PlaceRedInGreen", distractors=DISTRACTOR_SETS,
+             tolerance_m=0.04, paper_tolerance_m=0.04),
     TaskInfo("sweeping-piles", "sweeping-piles", f"{_SIM}.sweeping_piles:SweepingPiles"),
     TaskInfo("kitting-part", "kitting-part", f"{_SIM}.kitting_part:KittingPart",
-             distractors=DISTRACTOR_SETS),
-    TaskInfo("hang-cup", "hang-cup", f"{_SIM}.hang_cup:HangCup", distractors=DISTRACTOR_SETS),
+             distractors=DISTRACTOR_SETS, tolerance_m=0.005, paper_tolerance_m=0.02),
+    TaskInfo("hang-cup", "hang-cup", f"{_SIM}.hang_cup:HangCup", distractors=DISTRACTOR_SETS,
+             tolerance_m=0.005, paper_tolerance_m=0.01),
     TaskInfo("two-part-assembly", "two-part-assembly",
-             f"{_SIM}.two_part_assembly:TwoPartAssembly", distractors=DISTRACTOR_SETS),
+             f"{_SIM}.two_part_assembly:TwoPartAssembly", distractors=DISTRACTOR_SETS,
+             tolerance_m=0.0015, paper_tolerance_m=0.005),
 )}
 SIM_TASKS = tuple(name for name, t in TASKS.items() if t.simulated)
 DISTRACTOR_TASKS = tuple(name for name, t in TASKS.items() if t.distractors)

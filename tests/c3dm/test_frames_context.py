@@ -166,3 +166,31 @@ def test_rotation_augmentation_moves_image_and_action_together():
         theta_grid = math.atan2(float(rot[k, 1, 0]), float(rot[k, 0, 0]))
         d_yaw = float(act[k, 3] - batch["action"][k, 3]) * math.pi
         assert math.remainder(d_yaw + theta_grid, 2 * math.pi) == pytest.approx(0, abs=1e-4)
+
+
+def test_the_tolerance_table_in_tasks_md_is_what_the_catalogue_and_frames_give():
+    """docs/tasks.md's pixels-per-tolerance table, recomputed: last zoom window (0.2) and the
+    whole image, at the default 64 px and 4x over the 0.5 m workspace."""
+    import re
+    from pathlib import Path
+
+    from c3dm.vocab import TASKS
+
+    frame = ImageFrame.top_down((0.25, 0.75), (-0.25, 0.25), 64, 4)
+    assert frame.metres_per_px(1.0) == pytest.approx(0.5 / 64)
+    assert frame.metres_per_px(0.2) == pytest.approx(0.5 / 256)  # the source limits it
+    assert ImageFrame.top_down((0.25, 0.75), (-0.25, 0.25), 64, 16).metres_per_px(0.2) == \
+        pytest.approx(0.1 / 64)  # the window's pixels limit it
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "tasks.md").read_text()
+    rows = re.findall(r"^\| `([a-z-]+)` \| ([\d.]+) / ([\d.]+) mm \| \**([\d.]+)\** / ([\d.]+) "
+                      r"\| ([\d.]+) / ([\d.]+) \|$", doc, re.M)
+    tasks = {t for t, info in TASKS.items() if info.tolerance_m}
+    assert {r[0] for r in rows} == tasks
+    for task, ours, paper, *px in rows:
+        info = TASKS[task]
+        assert float(ours) == pytest.approx(1000 * info.tolerance_m)
+        assert float(paper) == pytest.approx(1000 * info.paper_tolerance_m)
+        want = [tol / frame.metres_per_px(w) for w in (0.2, 1.0)
+                for tol in (info.tolerance_m, info.paper_tolerance_m)]
+        assert [float(x) for x in px] == pytest.approx([want[0], want[1], want[2], want[3]],
+                                                       abs=0.05)
