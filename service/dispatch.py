@@ -265,8 +265,9 @@ class Dispatcher:
                                  (h.run_id,)).fetchone()
                 self._link_waiting(c, done["key"], dict(done), now)
             elif outcome == "requeue":
-                c.execute("UPDATE runs SET status = 'queued', queued_at = ? WHERE id = ?",
-                          (now, h.run_id))
+                # interrupted, not failed (the coordinator shut down): it keeps its place in
+                # the queue, so a restart resumes it first, from its checkpoint
+                c.execute("UPDATE runs SET status = 'queued' WHERE id = ?", (h.run_id,))
             elif outcome == "crashed" and run["failures"] + 1 < run["max_attempts"]:
                 c.execute("UPDATE runs SET status = 'queued', queued_at = ?, failures = "
                           "failures + 1, error = ? WHERE id = ?",

@@ -154,6 +154,24 @@ def test_coordinator_killed_with_sigkill_restarts_and_finishes(server, tmp_path)
     assert "c3dm_worker_adopted_total" in metrics
 
 
+def test_a_run_interrupted_by_a_shutdown_resumes_first_after_the_restart(server, tmp_path):
+    """SIGTERM re-queues the running run; it was not a failure, so it keeps its place ahead
+    of the runs queued behind it and resumes from its checkpoint."""
+    data = tmp_path / "data"
+    srv = server(workers=1, data_dir=data)
+    _, _, sweep = srv.post("/sweeps", _sweep("shutdown", epochs=25, grid={"demos": [4, 5]}),
+                           expect=201)
+    first, second = srv.runs(sweep["id"])
+    wait_for(lambda: _running_attempt(srv, first["id"], 3), 90, 0.05, "training")
+    srv.stop()
+    srv2 = server(workers=1, data_dir=data)
+    srv2.wait_sweep(sweep["id"], 150)
+    resumed = srv2.get(f"/runs/{first['id']}")["attempt_list"]
+    behind = srv2.get(f"/runs/{second['id']}")["attempt_list"]
+    assert [a["status"] for a in resumed][-1] == "succeeded" and len(resumed) == 2
+    assert resumed[1]["started_at"] < behind[0]["started_at"]
+
+
 def test_time_limit_stops_the_run(server):
     srv = server(workers=1)
     _, _, sweep = srv.post("/sweeps", _sweep("slow", epochs=2000, time_limit_s=4), expect=201)
