@@ -176,7 +176,8 @@ def run(args) -> int:
         from c3dm.vocab import BACKENDS, TASKS
 
         tasks = [t for t, info in TASKS.items() if info.backends]
-        out["sim"] = {t: {b: v["reference"] for b, v in per.items()}
+        out["sim"] = {t: {b: {"episodes_per_s": v["reference"]["episodes_per_s"]}
+                          for b, v in per.items()}
                       for t, per in bench_sim(tasks, BACKENDS)["sim"].items()}
     if args.json:
         print(json.dumps(out, indent=2))
