@@ -70,6 +70,7 @@ def test_a_sweep_of_includes_only_runs_exactly_its_includes():
     assert sorted(r["demos"] for r in expand(both)) == [2, 2, 4, 4, 8, 8]
 
 
-@pytest.mark.parametrize(("name", "runs"), [("baselines-study", 15), ("c3dm-ladder", 78), ("budgets", 48)])
+@pytest.mark.parametrize(("name", "runs"), [("baselines-study", 15), ("c3dm-ladder", 78),
+                                           ("budgets", 48)])
 def test_study_sweeps_expand_to_their_planned_runs(name, runs):
     assert len(expand(json.loads((ROOT / f"{name}.json").read_text()))) == runs
