@@ -127,6 +127,12 @@ def register(commands, bench) -> None:
     q = rsub.add_parser("export", help="a sweep's result rows, to standard output")
     q.add_argument("id", metavar="SWEEP_ID")
     q.add_argument("--out", "-o", metavar="FILE", help="write them to FILE instead")
+    q.add_argument("--follow", action="store_true",
+                   help="with --out: rewrite FILE (atomically) each time another run of the "
+                        "sweep succeeds, until the sweep ends, so a study's finished cells "
+                        "are on disk (and can be committed) as they come")
+    q.add_argument("--every", type=float, default=30.0, metavar="S",
+                   help="with --follow: seconds between polls (default 30)")
     common(q)
     q.set_defaults(handler=cmd_results_export)
     q = rsub.add_parser("import", help="load result rows into a coordinator (POST /results)")
@@ -457,19 +463,46 @@ def _bench_text(r: dict) -> str:
     return "\n".join(lines)
 
 
-def cmd_results_export(args) -> int:
-    data = _call(_client(args).get, f"/sweeps/{args.id}/rows")
+def _rows(client, sweep_id: str) -> bytes:
+    data = _call(client.get, f"/sweeps/{sweep_id}/rows")
     if not isinstance(data, bytes):
         raise UsageError(f"unexpected answer from the coordinator: {str(data)[:200]}")
-    if args.out:
-        Path(args.out).write_bytes(data)
-    else:
+    return data
+
+
+def _write_rows(path: Path, data: bytes, sweep_id: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)  # a reader (or a commit) never sees half a file
+    kinds = [json.loads(line).get("kind") for line in data.splitlines() if line.strip()]
+    print(f"sweep {sweep_id}: {kinds.count('run')} runs, {kinds.count('episode')} episode rows"
+          + ("" if kinds else " (no succeeded run yet)"), file=sys.stderr)
+
+
+def cmd_results_export(args) -> int:
+    if args.follow and not args.out:
+        raise UsageError("--follow needs --out FILE (the file it keeps up to date)")
+    if not args.every > 0:
+        raise UsageError(f"--every must be > 0, got {args.every}")
+    client = _client(args)
+    if not args.out:
+        data = _rows(client, args.id)
         sys.stdout.buffer.write(data)
         sys.stdout.flush()
-    kinds = [json.loads(line).get("kind") for line in data.splitlines() if line.strip()]
-    print(f"sweep {args.id}: {kinds.count('run')} runs, {kinds.count('episode')} episode rows"
-          + ("" if kinds else " (no succeeded run yet)"), file=sys.stderr)
-    return 0
+        kinds = [json.loads(line).get("kind") for line in data.splitlines() if line.strip()]
+        print(f"sweep {args.id}: {kinds.count('run')} runs, {kinds.count('episode')} episode "
+              "rows" + ("" if kinds else " (no succeeded run yet)"), file=sys.stderr)
+        return 0
+    out, written = Path(args.out), -1
+    while True:
+        sweep = _call(client.get, f"/sweeps/{args.id}")
+        succeeded = sweep["counts"]["succeeded"]
+        if succeeded != written:  # one more cell finished (or the first look)
+            _write_rows(out, _rows(client, args.id), args.id)
+            written = succeeded
+        if not args.follow or sweep["status"] in ("succeeded", "failed", "cancelled"):
+            return 0
+        time.sleep(args.every)
 
 
 def _batches(results) -> list[bytes]:

@@ -200,3 +200,21 @@ def test_rows_as_a_json_array_and_an_unknown_sweep(api):
     assert len((folder / "episodes.jsonl").read_text().splitlines()) == 2
     status, _, err = call(api.base, "GET", "/sweeps/sw_000000000000/rows")
     assert status == 404 and err["error"]["details"][0]["path"] == "id"
+
+
+def test_export_follow_keeps_the_file_up_to_date_until_the_sweep_ends(server, tmp_path):
+    """``--follow --out FILE`` rewrites FILE as each run succeeds and returns when the sweep
+    has ended, the file then holding every run's rows."""
+    srv = server(workers=1)
+    _, _, sweep = srv.post("/sweeps", SWEEP, expect=201)
+    out = tmp_path / "study" / "rows.jsonl"
+    out.parent.mkdir()
+    follow = _cli("results", "export", sweep["id"], "--url", srv.base, "--out", out,
+                  "--follow", "--every", "0.2")
+    lines = [x for x in follow.stderr.decode().splitlines() if x.startswith("sweep ")]
+    assert len(lines) >= 2 and "2 runs, 4 episode rows" in lines[-1], lines
+    assert srv.get(f"/sweeps/{sweep['id']}")["status"] == "succeeded"
+    assert len(read_rows(out.read_text())) == 2
+    assert list(out.parent.iterdir()) == [out]  # no temporary file left beside it
+    bad = _cli("results", "export", sweep["id"], "--url", srv.base, "--follow", check=False)
+    assert bad.returncode == 2 and b"--follow needs --out" in bad.stderr
