@@ -22,7 +22,6 @@ run, and the load average (``load``) it was measured at.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import statistics
@@ -190,6 +189,4 @@ def run(args) -> int:
                       f"{i['ms_batch50']:6.1f} ms per action (batch 1 / 50)  eval share "
                       f"{share[m][p]:.1%}")
         print(f"fp32 matmul peak, one thread: {peak:.0f} GFLOP/s; load {os.getloadavg()[0]:.1f}")
-    with contextlib.suppress(Exception):
-        sys.stdout.flush()
     return 0

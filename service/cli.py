@@ -470,10 +470,13 @@ def _rows(client, sweep_id: str) -> bytes:
     return data
 
 
-def _write_rows(path: Path, data: bytes, sweep_id: str) -> None:
+def _write_rows(path: Path, data: bytes) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_bytes(data)
     os.replace(tmp, path)  # a reader (or a commit) never sees half a file
+
+
+def _say_rows(data: bytes, sweep_id: str) -> None:
     kinds = [json.loads(line).get("kind") for line in data.splitlines() if line.strip()]
     print(f"sweep {sweep_id}: {kinds.count('run')} runs, {kinds.count('episode')} episode rows"
           + ("" if kinds else " (no succeeded run yet)"), file=sys.stderr)
@@ -489,16 +492,16 @@ def cmd_results_export(args) -> int:
         data = _rows(client, args.id)
         sys.stdout.buffer.write(data)
         sys.stdout.flush()
-        kinds = [json.loads(line).get("kind") for line in data.splitlines() if line.strip()]
-        print(f"sweep {args.id}: {kinds.count('run')} runs, {kinds.count('episode')} episode "
-              "rows" + ("" if kinds else " (no succeeded run yet)"), file=sys.stderr)
+        _say_rows(data, args.id)
         return 0
     out, written = Path(args.out), -1
     while True:
         sweep = _call(client.get, f"/sweeps/{args.id}")
         succeeded = sweep["counts"]["succeeded"]
         if succeeded != written:  # one more cell finished (or the first look)
-            _write_rows(out, _rows(client, args.id), args.id)
+            data = _rows(client, args.id)
+            _write_rows(out, data)
+            _say_rows(data, args.id)
             written = succeeded
         if not args.follow or sweep["status"] in ("succeeded", "failed", "cancelled"):
             return 0
