@@ -10,6 +10,8 @@ quick profile (the synthetic task's 64 px images and the method's settings for i
   one step counted by ``torch.utils.flop_counter`` and the ``fraction_of_peak``: achieved
   FLOP/s over the fp32 matmul peak of one thread, measured in the same run (``peak``);
 * ``inference``: ms per action (pick and place, ``--timesteps`` steps) at batch 1 and 50;
+* C3DM runs once per ``--zoom-space``: ``c3dm`` crops pixels (the paper's), ``c3dm:features``
+  is feature-space zoom (``policy.zoom_space: features``, see docs/speed.md);
 * ``evaluation_share``: the estimated cost of a quick run's evaluation (50 episodes at batch 1)
   over its training (1500 steps x 32), per method, from the two figures above (simulation time
   left out: ``c3dm bench sim`` gives it);
@@ -43,6 +45,9 @@ def register(commands, bench) -> None:
                    help=f"methods (default all: {', '.join(sorted(methods()))})")
     p.add_argument("--precision", nargs="+", choices=precisions, default=list(precisions),
                    help="the precision variants to run side by side (default: all)")
+    p.add_argument("--zoom-space", nargs="+", choices=("pixels", "features"),
+                   default=["pixels", "features"], help="C3DM's zoom spaces side by side "
+                   "(default both; features is reported as c3dm:features)")
     p.add_argument("--rounds", type=int, default=3, help="interleaved rounds (default 3)")
     p.add_argument("--steps", type=int, default=10, help="training steps a round (default 10)")
     p.add_argument("--timesteps", type=int, default=10, help="inference steps T (default 10)")
@@ -74,16 +79,18 @@ def matmul_peak(seconds: float = 1.0, n: int = 512) -> float:
 
 
 class Variant:
-    """One (method, precision): a policy at the quick profile, its optimiser and batches."""
+    """One (method, precision, settings): a policy at the quick profile, its optimiser and
+    batches."""
 
-    def __init__(self, name: str, precision: str, demos):
+    def __init__(self, name: str, precision: str, demos, settings: dict | None = None):
         import torch
 
         from c3dm.policies import make_policy
         from c3dm.policies.images import DemoTensors
         from c3dm.spec import policy_settings, resolve
 
-        spec = resolve({"task": "synthetic", "method": name, "policy": {"precision": precision}})
+        spec = resolve({"task": "synthetic", "method": name,
+                        "policy": {"precision": precision, **(settings or {})}})
         torch.manual_seed(0)
         self.policy = make_policy(name, demos.space, demos.frame, demos.image.shape[-1],
                                   policy_settings(spec))
@@ -137,7 +144,13 @@ def run(args) -> int:
     names = args.methods or sorted(methods())
     demos = synthetic.make_demos(range(30))
     peak = matmul_peak()
-    variants = {(m, p): Variant(m, p, demos) for m in names for p in args.precision}
+    variants = {}
+    for m in names:
+        for p in args.precision:
+            for space in (args.zoom_space if m == "c3dm" else ["pixels"]):
+                label = m if space == "pixels" else f"{m}:{space}"
+                extra = {} if space == "pixels" else {"zoom_space": space}
+                variants[label, p] = Variant(m, p, demos, extra)
     flops = {}
     for key, v in variants.items():
         v.step()  # warm-up: first-call allocations and oneDNN kernel choice

@@ -17,6 +17,8 @@ EXTRA = [("c3dm", "circle", {"yaw_circle": True}),
          ("c3dm", "everything", {"yaw_noise": 3.0, "noise_draws": 4, "drift": True,
                                  "yaw_weight": 3.0, "t_small": 0.75, "t_small_max": 0.2}),
          ("c3dm", "bf16", {"precision": "bf16"}),
+         ("c3dm", "feature-zoom", {"zoom_space": "features", "feature_size": 64,
+                                   "noisy_samples": 2}),
          ("transporter", "bf16", {"precision": "bf16"}),
          ("conv-mlp", "circle", {"yaw_circle": True}),
          ("ibc", "circle", {"negatives": 16, "samples": 64, "yaw_circle": True})]
@@ -54,18 +56,24 @@ def test_config_errors_name_the_bad_value_and_the_valid_ones(demos):
         make_policy("c3dm", demos.space, demos.frame, 3, {"yaw_noise": 0})
     with pytest.raises(ConfigError, match="noise_draws"):
         make_policy("c3dm", demos.space, demos.frame, 3, {"noise_draws": 0})
+    with pytest.raises(ConfigError, match="zoom_space='features' needs constrain='zoom'"):
+        make_policy("c3dm", demos.space, demos.frame, 3, {"zoom_space": "features",
+                                                          "constrain": "mask"})
+    with pytest.raises(ConfigError, match="feature_size"):
+        make_policy("c3dm", demos.space, demos.frame, 3, {"feature_size": 100})
 
 
 @pytest.mark.parametrize("drift,circle,yaw_noise", [(False, False, 1.0), (True, False, 1.0),
                                                     (False, True, 1.0), (False, False, 3.0),
                                                     (True, True, 3.0)])
-@pytest.mark.parametrize("constrain", ["zoom", "mask"])
+@pytest.mark.parametrize("constrain", ["zoom", "mask", "feature-zoom"])
 def test_fddp_with_oracle_denoiser_converges_to_target(drift, circle, yaw_noise, constrain,
                                                        demos):
     """Algorithm 2 with an eps_theta that returns the true noise lands on the demonstration
     (also with the yaw as a point on the circle, and with the yaw's noise scaled)."""
-    policy = _make("c3dm", {"drift": drift, "constrain": constrain, "yaw_circle": circle,
-                            "yaw_noise": yaw_noise}, demos)
+    space = {"zoom_space": "features", "feature_size": 64} if constrain == "feature-zoom" else {}
+    policy = _make("c3dm", {"drift": drift, "constrain": constrain.removeprefix("feature-"),
+                            "yaw_circle": circle, "yaw_noise": yaw_noise, **space}, demos)
     target = torch.as_tensor(demos.space.normalize(demos.action[:4]), dtype=torch.float32)
 
     def oracle(emb, a_t, t, chain, cond, g, c, half):
@@ -87,7 +95,7 @@ def test_fddp_with_oracle_denoiser_converges_to_target(drift, circle, yaw_noise,
         # windows shrink from the whole image to the final ratio (the mask's floor holds last)
         assert np.all(np.diff(tr["window_half"], axis=0) <= 1e-6)
         assert np.allclose(tr["window_half"][0], 1.0)
-        final = 0.2 + 0.8 * 0.1 if constrain == "zoom" else 0.2
+        final = 0.2 + 0.8 * 0.1 if constrain != "mask" else 0.2
         assert np.allclose(tr["window_half"][-1], final)
         # after the first step every fixation point is the target's pixel
         off = 0 if chain == "pick" else 6
@@ -240,3 +248,29 @@ def test_bf16_precision_runs_the_convolutions_in_bfloat16_only(name, demos):
     assert losses[1] == pytest.approx(losses[0], rel=0.05) and losses[1] != losses[0]
     x = torch.rand(2, bf16.encoder.stem[0].in_channels, 32, 32)
     assert bf16.encoder.features(x).dtype == torch.float32
+
+
+def test_feature_zoom_cuts_the_window_from_the_feature_map(demos):
+    """Feature-space zoom: the whole-image window is the feature map average-pooled to the
+    cells a ``size`` px view gives; a quarter window is that quarter of the map; the image is
+    encoded once per chain at inference, whatever T is. (One sample per output cell, so the
+    bilinear samples fall on cell centres and corners and the checks are exact.)"""
+    policy = _make("c3dm", {"zoom_space": "features", "feature_size": 64, "supersample": 1},
+                   demos)
+    hr = torch.as_tensor(demos.image_hr[:2]).permute(0, 3, 1, 2).float() / 255
+    bg = torch.zeros(2, 3)
+    chain = torch.zeros(2, dtype=torch.long)
+    fmap = policy._feature_map(hr, bg, chain, None)
+    assert fmap.shape[-1] == 64 // 16  # 4 cells; a 32 px view gives 2
+    whole = policy._feature_embed(fmap, torch.zeros(2, 2), torch.ones(2))
+    assert torch.allclose(whole, policy.encoder.mlp(torch.nn.functional.avg_pool2d(fmap, 2)),
+                          atol=1e-5)
+    # the top-left quarter (centre (-0.5, -0.5), half-side 0.5) is the top-left 2 x 2 cells
+    quarter = policy._feature_embed(fmap, torch.full((2, 2), -0.5), torch.full((2,), 0.5))
+    assert torch.allclose(quarter, policy.encoder.mlp(fmap[:, :, :2, :2]), atol=1e-5)
+    calls = []
+    orig = policy.encoder.features
+    policy.encoder.features = lambda x: calls.append(x.shape) or orig(x)
+    policy.predict({"image": demos.image[:2], "image_hr": demos.image_hr[:2]},
+                   generator=torch.Generator().manual_seed(0), options={"timesteps": 6})
+    assert calls == [(2, 5, 64, 64)] * 2  # one 64 px encoding per chain, no per-step pass

@@ -10,7 +10,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from c3dm.methods import Method, PolicySettings, register
+from c3dm.methods import KEYLESS, Method, PolicySettings, register
 
 
 class C3DMSettings(PolicySettings):
@@ -40,6 +40,20 @@ class C3DMSettings(PolicySettings):
     yaw_noise: float = Field(1.0, gt=0, le=100, description="the yaw's noise in units of "
                              "sigma(t)")
     yaw_weight: float = Field(1.0, gt=0, le=100, description="weight of the yaw's eps error")
+    zoom_space: Literal["pixels", "features"] = Field(
+        "pixels", description="where the zoom crops: the cached high-res pixels, re-encoded at "
+        "every step (the paper's), or the feature map of the whole image encoded once at "
+        "feature_size (feature-space zoom, not in the paper)", json_schema_extra={KEYLESS: True})
+    feature_size: int = Field(128, ge=32, le=512, multiple_of=16, description="feature-space "
+                              "zoom: the whole image's side in pixels when it is encoded",
+                              json_schema_extra={KEYLESS: True})
+
+    @model_validator(mode="after")
+    def _feature_zoom(self):
+        if self.zoom_space == "features" and self.constrain != "zoom":
+            raise ValueError(f"zoom_space='features' needs constrain='zoom' (got constrain="
+                             f"{self.constrain!r}: the mask has no zoom)")
+        return self
 
     @model_validator(mode="after")
     def _small_times(self):
@@ -67,5 +81,6 @@ METHOD = register(Method(
     defaults=lambda s: {"noisy_samples": 10} if s.get("constrain") == "mask" else {},
     label=lambda s: "C3DM-Mask" if s.get("constrain") == "mask" else "C3DM",
     golden_variants={"mask": {"constrain": "mask"}, "drift": {"drift": True},
-                     "onehot": {"chain_input": "onehot"}},
+                     "onehot": {"chain_input": "onehot"},
+                     "feature-zoom": {"zoom_space": "features", "feature_size": 64}},
 ))

@@ -27,6 +27,13 @@ of ``timesteps`` evenly spaced times: constrain around the last fixation point, 
 predict the noise, estimate a_0, take its x, y as the next fixation point, re-noise to the
 next time with fresh noise. Returns a_0 and the trace.
 
+Feature-space zoom (``zoom_space: features``, not in the paper; default off): the whole image is
+resampled to ``feature_size`` pixels and passed through the encoder's convolutions once per
+chain (the chain planes included), and each step cuts its window from that feature map
+(bilinear, like the pixel window) at the cells a ``size`` px view would give, then runs only
+the encoder's MLP. The view is then not strictly constrained: a feature cell's receptive field
+reaches outside the window. Its measured cost and success: ``docs/speed.md``.
+
 Every setting, its default and the measurement that chose it: ``docs/method.md``; the settings
 themselves: :mod:`c3dm.policies.c3dm.configuration`.
 """
@@ -84,12 +91,37 @@ class C3DMPolicy(Policy):
                                  half)
         return self.normalise_image(img)
 
-    def _embed(self, img, chain):
-        """The view's embedding; with ``chain_input: planes`` the chain id enters as planes."""
+    def _with_chain(self, img, chain):
+        """With ``chain_input: planes`` the chain id enters the encoder as image planes."""
         if self.cfg.chain_input == "planes":
             planes = F.one_hot(chain, len(CHAINS)).float()[:, :, None, None]
             img = torch.cat([img, planes.expand(-1, -1, *img.shape[2:])], 1)
-        return self.encoder(img)
+        return img
+
+    def _embed(self, img, chain):
+        """The view's embedding ``(B, embed)``."""
+        return self.encoder(self._with_chain(img, chain))
+
+    # --- feature-space zoom (zoom_space: features) ----------------------------------------
+    def _feature_map(self, image_hr, background, chain, rot_grid):
+        """The whole (rotated) image at ``feature_size``, through the encoder's convolutions
+        once: ``(B, C, F/16, F/16)``."""
+        b = image_hr.shape[0]
+        img = ctx.sample_window(image_hr, background, torch.zeros(b, 2), torch.ones(b),
+                                self.cfg.feature_size, rot_grid, self.cfg.supersample)
+        return self.encoder.features(self._with_chain(self.normalise_image(img), chain))
+
+    def _feature_embed(self, fmap, c, half):
+        """The window ``(c, half)`` cut from the feature map (bilinear, ``supersample`` samples
+        per output cell, averaged) at the cells a ``frame.size`` view would give, then the
+        encoder's MLP: ``(B, embed)``."""
+        s = self.cfg.supersample
+        n = self.frame.size // 16 * s
+        theta = ctx.window_matrix(c.to(fmap.dtype), half.to(fmap.dtype))[:, :2]
+        grid = F.affine_grid(theta, (fmap.shape[0], 1, n, n), align_corners=False)
+        win = F.grid_sample(fmap, grid, mode="bilinear", padding_mode="border",
+                            align_corners=False)
+        return self.encoder.mlp(F.avg_pool2d(win, s) if s > 1 else win)
 
     def _denoise(self, emb, a_t, t, chain, cond, g, c, half):
         """eps_theta in the global frame; the noisy pose goes in in the window's frame (zoom)."""
@@ -105,12 +137,21 @@ class C3DMPolicy(Policy):
         rot, action = self.augment(batch["action"], generator)
         k = self.cfg.noisy_samples
         image_hr, background = batch["image_hr"], batch["background"]
+        features = self.cfg.zoom_space == "features"
+        if features:  # one chain per image, its feature map shared by the image's K copies
+            chain = torch.randint(0, len(CHAINS), (action.shape[0],), generator=generator)
+            fmap = self._feature_map(image_hr, background, chain, rot)
         if k > 1:  # K copies of each image (at K = 1 no copy of the high-res batch)
             idx = torch.arange(action.shape[0]).repeat_interleave(k)
-            action, image_hr, background = action[idx], image_hr[idx], background[idx]
-            rot = None if rot is None else rot[idx]
+            action = action[idx]
+            if features:
+                fmap, chain = fmap[idx], chain[idx]
+            else:
+                image_hr, background = image_hr[idx], background[idx]
+                rot = None if rot is None else rot[idx]
         n = action.shape[0]
-        chain = torch.randint(0, len(CHAINS), (n,), generator=generator)
+        if not features:
+            chain = torch.randint(0, len(CHAINS), (n,), generator=generator)
         poses = self.action_latent(action).view(n, len(CHAINS), self.pose_dim)
         a0 = poses[torch.arange(n), chain]
         cond = torch.where(chain[:, None] == 1, poses[:, 0], torch.zeros_like(a0))
@@ -122,7 +163,10 @@ class C3DMPolicy(Policy):
         offset = ctx.jitter(t, half, self.cfg.jitter0, self.cfg.jitter1, generator,
                             self.cfg.jitter_max)
         c = ctx.window_centre(p, half, offset)
-        emb = self._embed(self._context(image_hr, background, c, half, rot), chain)
+        if features:
+            emb = self._feature_embed(fmap, c, half)
+        else:
+            emb = self._embed(self._context(image_hr, background, c, half, rot), chain)
         # noise_draws noisy poses per view: the window depends on a_0 and t, not on the
         # noise, so they share one encoder pass
         m = self.cfg.noise_draws
@@ -158,12 +202,20 @@ class C3DMPolicy(Policy):
             p = ctx.affine(g[None], a_t[:, :2].clamp(-1, 1))
             steps = {"t": [], "fixation_px": [], "window_centre_px": [], "window_half": [],
                      "a_t": [], "a0_hat": [], "view": []}
+            fmap = (self._feature_map(image_hr, background, chain, None)
+                    if self.cfg.zoom_space == "features" else None)
             for i in range(len(times) - 1):
                 t, t_next = times[i].expand(b), times[i + 1].expand(b)
                 half = self._half(t)
                 c = ctx.window_centre(p, half)
-                img = self._context(image_hr, background, c, half, None)
-                eps_hat = self._denoise(self._embed(img, chain), a_t, t, chain, cond, g, c, half)
+                if fmap is None:
+                    img = self._context(image_hr, background, c, half, None)
+                    emb = self._embed(img, chain)
+                else:
+                    emb = self._feature_embed(fmap, c, half)
+                    # the strip shows the pixels the window covers
+                    img = self._context(image_hr, background, c, half, None) if views else None
+                eps_hat = self._denoise(emb, a_t, t, chain, cond, g, c, half)
                 if views:
                     steps["view"].append(img * self.img_std[None, :, None, None]
                                          + self.img_mean[None, :, None, None])
