@@ -24,8 +24,18 @@ to the run's key (:func:`run_key`). Stages cache on the fields they depend on
 (:data:`STAGE_FIELDS`, :func:`stage_keys`): the demonstrations on the task, simulator, count,
 seed, distractor set and image size; the model on those plus everything that changes training
 (the whole ``policy`` block and the method's version); the evaluation on everything.
-``timesteps``, ``eval_backend``, ``eval_distractors``, ``eval_episodes`` and ``eval_split``
-only change the evaluation: a sweep over them trains once per seed.
+``timesteps``, ``eval_backend``, ``eval_distractors``, ``eval_depth_noise``, ``eval_episodes``
+and ``eval_split`` only change the evaluation: a sweep over them trains once per seed.
+
+``eval_depth_noise``: the depth-sensor noise model of the evaluation's observations
+(:data:`c3dm.vocab.DEPTH_NOISE`; ``none``, the default, or ``camera``,
+:mod:`c3dm.sim.depth_noise`); it applies only when ``observation`` is ``depth`` (null
+otherwise, and an explicit value is an error).
+
+**Fields added later keep old keys** (:data:`KEYLESS_FIELDS`): a field introduced after
+results were recorded, at the default that computes what was computed before it existed (or
+null, not applicable), is left out of every key, so recorded runs, caches and imported rows
+keep their keys; the same rule as a method setting's ``keyless_default``.
 
 ``eval_split``: ``test`` (the held-out episodes every reported figure uses) or ``validation``
 (a disjoint range of episodes: choose settings there, never on ``test``); see
@@ -41,7 +51,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from c3dm.methods import Method, method, method_fields, methods
-from c3dm.vocab import BACKENDS, DISTRACTOR_SETS, OBSERVATIONS, TASKS
+from c3dm.vocab import BACKENDS, DEPTH_NOISE, DISTRACTOR_SETS, OBSERVATIONS, TASKS
 
 SPEC_VERSION = 2  # part of every key: bump when a stage's output changes meaning
 
@@ -56,9 +66,13 @@ PROFILES: dict[str, dict[str, Any]] = {
 }
 COMMON_DEFAULTS: dict[str, Any] = {
     "backend": "pybullet", "observation": "rgb", "distractors": "seen", "timesteps": 10,
-    "seed": 0, "eval_split": "test",
+    "seed": 0, "eval_split": "test", "eval_depth_noise": "none",
 }
-SIM_FIELDS = ("backend", "eval_backend", "observation")
+SIM_FIELDS = ("backend", "eval_backend", "observation", "eval_depth_noise")
+DEPTH_FIELDS = ("eval_depth_noise",)  # apply only when observation is depth
+# fields added after results were recorded -> the default that computes what was computed
+# before: at it (or null) a key leaves the field out (module docstring)
+KEYLESS_FIELDS: dict[str, Any] = {"eval_depth_noise": "none"}
 DISTRACTOR_FIELDS = ("distractors", "eval_distractors")
 
 DEMO_FIELDS = ("task", "backend", "demos", "seed", "distractors", "image_size")
@@ -89,6 +103,10 @@ class RunSpec(BaseModel):
     observation: Literal[OBSERVATIONS] | None = None  # type: ignore[valid-type]
     distractors: Literal[DISTRACTOR_SETS] | None = None  # type: ignore[valid-type]
     eval_distractors: Literal[DISTRACTOR_SETS] | None = None  # type: ignore[valid-type]
+    eval_depth_noise: Literal[DEPTH_NOISE] | None = Field(  # type: ignore[valid-type]
+        None, description="depth-sensor noise on the evaluation's observations (depth "
+        "observations only): none (default) or camera (Gaussian, edge dropout, 1 mm "
+        "quantisation; docs/tasks.md)")
     constrain: Literal["zoom", "mask"] | None = None
     drift: bool | None = None
     timesteps: int | None = Field(None, ge=1, le=1000)
@@ -184,12 +202,15 @@ def _settings(data: dict, m: Method, task: str, profile: str, strict: bool = Tru
     return values, preset, origin
 
 
-def _keep(task: str, m: Method, settings: dict) -> set[str]:
-    """The top-level fields that mean something for this task, method and settings."""
+def _keep(task: str, m: Method, settings: dict, observation: str | None = None) -> set[str]:
+    """The top-level fields that mean something for this task, method, settings and
+    observation (``None``: the default, rgb)."""
     info = TASKS[task]
     out = set(FIELDS)
     if not info.simulated:
         out -= set(SIM_FIELDS)
+    if (observation or COMMON_DEFAULTS["observation"]) != "depth":
+        out -= set(DEPTH_FIELDS)
     if not info.distractors:
         out -= set(DISTRACTOR_FIELDS)
     out -= method_fields() - m.reads
@@ -212,7 +233,7 @@ def drop_inapplicable(data: dict) -> dict:
                          if k == "preset" or k in m.settings.model_fields or k not in known}
     profile = data.get("profile") if data.get("profile") in PROFILES else "quick"
     settings, _, _ = _settings(out, m, task, profile, strict=False)
-    keep = _keep(task, m, settings)
+    keep = _keep(task, m, settings, out.get("observation"))
     return {k: v for k, v in out.items() if k in keep or k not in FIELDS}
 
 
@@ -242,8 +263,12 @@ def resolve(data: dict | RunSpec) -> dict:
             details.append({"path": path, "message": _msg(err)})
         raise SpecError(details) from None
     given = {k: v for k, v in data.items() if v is not None and k != "policy"}
-    keep = _keep(spec.task, m, settings)
-    bad = [{"path": k, "message": f"does not apply to task {spec.task!r} with method "
+    keep = _keep(spec.task, m, settings, spec.observation)
+    depth_only = set(DEPTH_FIELDS) if TASKS[spec.task].simulated else set()
+    bad = [{"path": k, "message": "applies only when observation is 'depth', got observation "
+                                  f"{json.dumps(spec.observation or 'rgb')}; leave it out"}
+           if k in depth_only else
+           {"path": k, "message": f"does not apply to task {spec.task!r} with method "
                                   f"{spec.method!r}; leave it out"}
            for k in given if k not in keep]
     if bad:
@@ -273,7 +298,8 @@ def canonical_json(obj: dict) -> str:
 
 
 def _hash(kind: str, obj: dict) -> str:
-    fields = dict(obj)
+    fields = {k: v for k, v in obj.items()
+              if k not in KEYLESS_FIELDS or (v is not None and v != KEYLESS_FIELDS[k])}
     if kind != "demos":
         m = method(obj["method"])
         fields["method_version"] = m.version

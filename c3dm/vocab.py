@@ -23,6 +23,8 @@ from pydantic import BaseModel, ConfigDict, Field
 BACKENDS = ("pybullet", "mujoco")
 OBSERVATIONS = ("rgb", "depth")
 DISTRACTOR_SETS = ("seen", "unseen", "mix", "none")  # mix: half the distractors unseen
+# depth-sensor noise models of the evaluation (c3dm.sim.depth_noise); "none": exact maps
+DEPTH_NOISE = ("none", "camera")
 SPLITS = ("train", "validation", "test")
 
 RUN_STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")

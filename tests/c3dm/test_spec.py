@@ -41,6 +41,12 @@ from c3dm.vocab import TASKS
     ({"method": "conv-mlp", "policy": {"drift": True}}, "policy.drift", "unknown setting"),
     ({"drift": True, "policy": {"drift": False}}, "policy.drift", "given twice"),
     ({"noisy_samples": 0}, "noisy_samples", "greater than or equal to 1"),
+    ({"eval_depth_noise": "camera"}, "eval_depth_noise", "only when observation is 'depth'"),
+    ({"observation": "rgb", "eval_depth_noise": "none"}, "eval_depth_noise",
+     'got observation "rgb"'),
+    ({"observation": "depth", "eval_depth_noise": "kinect"}, "eval_depth_noise",
+     "'none' or 'camera'"),
+    ({"task": "synthetic", "eval_depth_noise": "none"}, "eval_depth_noise", "does not apply"),
 ])
 def test_bad_specs_name_the_field_and_what_is_allowed(spec, path, words):
     with pytest.raises(SpecError) as err:
@@ -94,9 +100,11 @@ CHANGES = {
     "timesteps": 5, "demos": 12, "epochs": 7, "batch_size": 16, "lr": 3e-4,
     "noisy_samples": 4, "zoom_ratio": 0.3, "schedule": "cos2", "encoder_width": 32,
     "image_size": 96, "eval_episodes": 20, "seed": 9, "eval_split": "validation",
+    "eval_depth_noise": "camera",
 }
 EVAL_ONLY = {"timesteps", "eval_backend", "eval_distractors", "eval_episodes", "eval_split",
-             "profile"}
+             "eval_depth_noise", "profile"}
+FIELD_BASE = {"eval_depth_noise": {**BASE, "observation": "depth"}}  # where it applies
 
 
 def test_every_field_has_a_change_case():
@@ -105,13 +113,13 @@ def test_every_field_has_a_change_case():
 
 @pytest.mark.parametrize("field", sorted(CHANGES))
 def test_stage_keys_change_exactly_when_their_fields_change(field):
-    base = resolve(BASE)
+    base = resolve(FIELD_BASE.get(field, BASE))
     if field == "profile":  # the profile fills defaults: compare with the values pinned
         changed = resolve({**BASE, **{k: base[k] for k in ("demos", "epochs", "batch_size",
                                                            "lr", "encoder_width",
                                                            "eval_episodes")}, "profile": "paper"})
     else:
-        changed = resolve({**BASE, field: CHANGES[field]})
+        changed = resolve({**FIELD_BASE.get(field, BASE), field: CHANGES[field]})
     differs = {f for f in FIELDS if changed[f] != base[f]}
     k0, k1 = stage_keys(base), stage_keys(changed)
     assert k0["eval"] != k1["eval"] and run_key(base) != run_key(changed)
@@ -199,3 +207,72 @@ def test_a_setting_added_later_keeps_the_keys_of_results_recorded_before_it():
     bf16 = resolve({**spec, "policy": {**spec["policy"], "precision": "bf16"}})
     assert stage_keys(bf16)["demos"] == recorded["demos"]
     assert stage_keys(bf16)["model"] != recorded["model"]
+
+
+# Keys of depth runs computed at commit e5e276a, before ``eval_depth_noise`` existed (C3DM at
+# method version 3, Diffusion Policy at 1): its default ("none") must not change them.
+DEPTH_KEYS_BEFORE_NOISE = [
+    ({"task": "kitting-part", "method": "c3dm", "observation": "depth", "demos": 5},
+     {"c3dm": 3}, "c12b8a47d213c348",
+     {"demos": "bad77189dc5ffaf0", "model": "bea963bbb20ffcfc", "eval": "010bdd00c96cb881"}),
+    ({"task": "hang-cup", "method": "diffusion-policy", "observation": "depth",
+      "backend": "mujoco", "eval_backend": "pybullet", "demos": 5},
+     {"diffusion-policy": 1}, "e59adb308c061554",
+     {"demos": "5865f05732660653", "model": "c380c0c07720ce80", "eval": "874afd4a12399060"}),
+]
+
+
+def _at_versions(monkeypatch, versions: dict) -> None:
+    """Pin methods to the versions a key was recorded at (a later bump changes keys anyway)."""
+    import dataclasses
+
+    import c3dm.methods as methods
+
+    for name, version in versions.items():
+        monkeypatch.setitem(methods._REGISTRY, name,
+                            dataclasses.replace(methods.method(name), version=version))
+
+
+@pytest.mark.parametrize(("spec", "versions", "key", "stages"), DEPTH_KEYS_BEFORE_NOISE)
+def test_eval_depth_noise_at_its_default_keeps_the_keys_of_earlier_depth_runs(
+        monkeypatch, spec, versions, key, stages):
+    _at_versions(monkeypatch, versions)
+    r = resolve(spec)
+    assert r["eval_depth_noise"] == "none"
+    assert run_key(r) == key and stage_keys(r) == stages
+    # the spec as it was resolved then (no such field) hashes the same, as imported rows do
+    old = {k: v for k, v in r.items() if k != "eval_depth_noise"}
+    assert run_key(old) == key and stage_keys(old) == stages
+    noisy = resolve({**spec, "eval_depth_noise": "camera"})
+    assert stage_keys(noisy)["eval"] != stages["eval"] and run_key(noisy) != key
+    assert {k: stage_keys(noisy)[k] for k in ("demos", "model")} == {
+        k: stages[k] for k in ("demos", "model")}  # a sweep over it trains once
+
+
+def test_recorded_result_rows_keep_their_keys_with_the_depth_noise_field(monkeypatch):
+    """Every run row committed under docs/results (RGB runs on simulated tasks, recorded
+    before ``eval_depth_noise``): null there, and their run and stage keys unchanged."""
+    import json
+    from pathlib import Path
+
+    rows = []
+    for path in sorted((Path(__file__).resolve().parents[2] / "docs/results").glob(
+            "*/rows.jsonl")):
+        rows += [r for r in map(json.loads, path.read_text().splitlines())
+                 if r.get("kind") == "run"]
+    assert len(rows) >= 20
+    for row in rows:
+        _at_versions(monkeypatch, {row["spec"]["method"]: row["method_version"]})
+        r = resolve(row["spec"])
+        assert "eval_depth_noise" not in row["spec"] and r["eval_depth_noise"] is None
+        assert run_key(r) == row["run_key"] and stage_keys(r) == row["stage_keys"]
+
+
+def test_a_depth_noise_axis_collapses_for_rgb_runs():
+    rgb = [resolve(drop_inapplicable({"observation": "rgb", "eval_depth_noise": v}))
+           for v in ("none", "camera")]
+    assert run_key(rgb[0]) == run_key(rgb[1]) and rgb[0]["eval_depth_noise"] is None
+    depth = [resolve(drop_inapplicable({"observation": "depth", "eval_depth_noise": v}))
+             for v in ("none", "camera")]
+    assert run_key(depth[0]) != run_key(depth[1])
+    assert stage_keys(depth[0])["model"] == stage_keys(depth[1])["model"]
