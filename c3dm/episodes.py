@@ -20,20 +20,25 @@ from c3dm.vocab import task_info
 
 
 def make_episodes(task: str, *, backend: str | None = None, observation: str | None = None,
-                  image_size: int = 64, distractors: str | None = None, hr_factor: int = 4):
+                  image_size: int = 64, distractors: str | None = None, hr_factor: int = 4,
+                  depth_noise: str | None = None):
     """The episodes of ``task`` (module docstring); options a task does not take are
-    ignored when ``None`` and refused otherwise."""
+    ignored when ``None`` and refused otherwise. ``depth_noise``: a depth-sensor noise model
+    on the observations (:mod:`c3dm.sim.depth_noise`; depth observations only)."""
     info = task_info(task)
     if not info.simulated:
-        if backend or observation not in (None, "rgb") or distractors:
-            raise ValueError(f"task {task!r} has no simulator: no backend, observation or "
-                             "distractors")
+        if (backend or observation not in (None, "rgb") or distractors
+                or depth_noise not in (None, "none")):
+            raise ValueError(f"task {task!r} has no simulator: no backend, observation, "
+                             "distractors or depth noise")
         module, cls = info.impl.split(":")
         return getattr(importlib.import_module(module), cls)(image_size=image_size,
                                                              hr_factor=hr_factor)
     from c3dm.sim.env import SimEnv
 
     options = {"distractors": distractors} if distractors else {}
+    if depth_noise is not None:
+        options["depth_noise"] = depth_noise
     return SimEnv(task=task, backend=backend or info.backends[0],
                   observation=observation or "rgb", image_size=image_size,
                   hr_factor=hr_factor, **options)

@@ -13,6 +13,11 @@ others are left out of the observation and its space, and nothing is rendered fo
 oracle run that reads no image passes ``views=()`` and renders nothing). What the task computes
 does not depend on it. ``physics`` (a named option, default ``"reference"``): the simulator
 settings, ``c3dm.sim.backend.PHYSICS``; ``"fast"`` changes trajectories (see there).
+``depth_noise`` (a named option, default ``"none"``; only with ``observation="depth"``): a
+depth-sensor noise model (:mod:`c3dm.sim.depth_noise`) applied to every height-map view
+(``image``, ``image_hr``, ``depth``, ``depth_hr``), drawn from a generator seeded by the
+episode's seed alone, so an episode's noisy observations are reproducible and its scene is
+the clean one's.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import numpy as np
 
 from c3dm.sim.backend import check_backend, make_backend
 from c3dm.sim.camera import Camera
+from c3dm.sim.depth_noise import check_model, episode_rng, noisy_views
 from c3dm.sim.effectors import PRIMITIVES, MotionConfig, make_effector
 from c3dm.sim.tasks import make_task
 from c3dm.sim.tasks.base import check_choice
@@ -65,9 +71,16 @@ class SimEnv(gym.Env):
         motion: MotionConfig | None = None,
         views: tuple[str, ...] | None = None,
         physics: str = "reference",
+        depth_noise: str = "none",
         **task_options,
     ) -> None:
         check_choice("observation", observation, OBSERVATIONS)
+        check_model(depth_noise)
+        if depth_noise != "none" and observation != "depth":
+            raise ValueError(f"depth_noise {depth_noise!r} applies only to "
+                             f"observation='depth', got observation={observation!r}")
+        self.depth_noise = depth_noise
+        self._noise_rng = episode_rng(None)
         self.views = VIEWS if views is None else tuple(dict.fromkeys(views))
         for v in self.views:
             check_choice("view", v, VIEWS)
@@ -108,6 +121,7 @@ class SimEnv(gym.Env):
         seed = check_seed(seed)
         super().reset(seed=seed)
         self.seed_used = seed
+        self._noise_rng = episode_rng(seed)
         scene = self.task.sample_scene(self.np_random)
         self.sim.load(scene, make_effector(self.task.effector, self.motion.park))
         self.sim.settle(0.3)
@@ -169,7 +183,12 @@ class SimEnv(gym.Env):
         rgb_hr, h_hr = self.sim.render(self.camera.hr_size, rgb=want_rgb, depth=want_h)
         s = self.camera.size
         out = {}
-        if want_h:
+        if want_h and self.depth_noise != "none":
+            h, h_hr = noisy_views(h_hr, s, self._noise_rng, self.depth_noise,
+                                  metres_per_px=self.task.workspace.side / self.camera.hr_size,
+                                  camera_height=self.camera.height, max_height=MAX_HEIGHT)
+            depth_hr, depth = h_hr[..., None].astype(np.float32), h[..., None]
+        elif want_h:
             depth_hr = h_hr[..., None].astype(np.float32)
             if heights[0] or (not rgb_obs and images[0]):
                 h = cv2.resize(h_hr, (s, s), interpolation=cv2.INTER_AREA)
