@@ -1,4 +1,4 @@
-"""Commands: ``c3dm sim check``, ``c3dm demos``, ``c3dm bench sim``.
+"""Commands: ``c3dm sim check``, ``c3dm demos``, ``c3dm bench sim``, ``c3dm bench sim-gap``.
 
 Simulators load inside the handlers, so ``c3dm --help`` stays fast. Bad values raise
 ``c3dm.errors.UsageError`` (one line, exit 2) naming the valid ones.
@@ -244,6 +244,47 @@ def cmd_bench(args) -> int:
     return 0
 
 
+GAP_TASKS = ("kitting-part", "hang-cup")
+
+
+def cmd_gap(args) -> int:
+    from c3dm.vocab import DEPTH_NOISE, task_info
+
+    episodes, size = _int(args.episodes, "episode count", 1), _int(args.image_size, "image size", 8)
+    both = [t for t in TASK_NAMES if set(BACKEND_NAMES) <= set(task_info(t).backends)]
+    tasks = _choices(args.tasks or [",".join(GAP_TASKS)], both, "task")
+    noise = _choices(args.noise or ["camera"], DEPTH_NOISE[1:], "depth noise model")
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from c3dm.sim.gap import sim_gap
+
+    bar = _progress(len(tasks) * episodes, "bench sim-gap")
+    res = sim_gap(list(tasks), episodes, noise, size, progress=lambda t, s: bar.update())
+    bar.close()
+
+    def lines(r):
+        yield (f"{'task':18} {'comparison':18} {'view':8} {'median':>7} {'p95':>7} {'>1mm':>6} "
+               f"{'>5mm':>6} {'edge >1mm':>9} {'edge >5mm':>9} {'flat >1mm':>9}   "
+               f"(mm; fractions of pixels; {r['episodes']} episodes)")
+        for task, t in r["tasks"].items():
+            for comp, views in t.items():
+                if comp == "seeds":
+                    continue
+                for view in ("depth", "depth_hr"):
+                    v = views[view]
+                    yield (f"{task:18} {comp:18} {view:8} {v['median_mm']:7.2f} "
+                           f"{v['p95_mm']:7.2f} {v['frac_gt_1mm']:6.3f} {v['frac_gt_5mm']:6.3f} "
+                           f"{v['edge']['frac_gt_1mm']:9.3f} {v['edge']['frac_gt_5mm']:9.3f} "
+                           f"{v['flat']['frac_gt_1mm']:9.3f}")
+            p = t["pybullet_vs_mujoco"]["poses"]
+            yield (f"{task:18} settled poses: initial poses equal: {p['initial_poses_equal']}, "
+                   f"position difference median {p['median_pos_mm']:.2f} mm, max "
+                   f"{p['max_pos_mm']:.2f} mm; rotation median {p['median_rot_deg']:.2f} deg, "
+                   f"max {p['max_rot_deg']:.2f} deg")
+
+    _print(res, args.json, lines)
+    return 0
+
+
 def register(commands, bench) -> None:
     sim = commands.add_parser(
         "sim",
@@ -325,3 +366,33 @@ def register(commands, bench) -> None:
     b.add_argument("--seed", default="0", metavar="S", help="first episode seed (default 0)")
     b.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     b.set_defaults(handler=cmd_bench)
+
+    g = bench.add_parser(
+        "sim-gap",
+        help="how far apart pybullet's and MuJoCo's height maps of one scene are, against "
+        "a depth camera's noise",
+        description="Reset the same test-split episodes in pybullet and MuJoCo with depth "
+        "observations and compare their height maps (depth, depth_hr): median and 95th "
+        "percentile absolute difference (mm), fractions of pixels over 1 mm and 5 mm, on all, "
+        "edge (depth discontinuity) and flat pixels, and the settled bodies' pose differences; "
+        "beside the same statistics between a clean pybullet render and its render through a "
+        "depth noise model (docs/tasks.md).",
+    )
+    g.add_argument(
+        "--tasks",
+        "--task",
+        action="append",
+        metavar="TASK[,TASK]",
+        help="tasks with both backends (repeatable; default kitting-part,hang-cup)",
+    )
+    g.add_argument("--episodes", default="5", metavar="N", help="episodes per task (default 5)")
+    g.add_argument(
+        "--noise",
+        action="append",
+        metavar="MODEL",
+        help="depth noise models to compare against (repeatable; default camera; choices: "
+        "camera)",
+    )
+    g.add_argument("--image-size", default="64", metavar="PX", help="low-res side (default 64)")
+    g.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    g.set_defaults(handler=cmd_gap)

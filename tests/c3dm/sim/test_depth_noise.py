@@ -3,6 +3,7 @@
 
 import numpy as np
 import pytest
+from gymnasium.utils.env_checker import check_env
 
 from c3dm.sim import make_env
 from c3dm.sim.depth_noise import MODELS, add_noise, edge_mask, episode_rng, noisy_views
@@ -85,3 +86,14 @@ def test_noisy_depth_reaches_every_height_view_of_the_env_and_only_of_depth_envs
     finally:
         clean.close()
         noisy.close()
+
+
+def test_a_noisy_depth_env_passes_the_gymnasium_checker():
+    # (place-red-in-green: the single-shot tasks truncate after one step, which the checker
+    # refuses; tests/c3dm/sim/test_sim_envs.py checks the same two tasks)
+    env = make_env("place-red-in-green", backend="mujoco", observation="depth", image_size=16,
+                   n_distractors=(2, 3), depth_noise="camera")
+    try:
+        check_env(env, skip_render_check=True)  # seeded resets equal, observations in space
+    finally:
+        env.close()

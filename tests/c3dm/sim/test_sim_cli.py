@@ -52,6 +52,9 @@ def _run(*args):
             "--distractors applies only to place-red-in-green, kitting-part, hang-cup",
         ),
         (["bench", "sim", "--task", "hang-mug"], "hang-cup, two-part-assembly"),
+        (["bench", "sim-gap", "--tasks", "kitting-part,synthetic"], "valid tasks: place-red"),
+        (["bench", "sim-gap", "--noise", "none"], "valid depth noise models: camera"),
+        (["bench", "sim-gap", "--episodes", "0"], "valid episode counts: integers >= 1"),
     ],
 )
 def test_bad_input_one_line_exit_2(args, valid):
@@ -102,3 +105,22 @@ def test_check_demos_and_bench_json(tmp_path):
     rows = json.loads(r.stdout)["results"]
     assert {row["backend"] for row in rows} == {"pybullet", "mujoco"}
     assert all(row["frames_per_s_high"] > 0 and row["oracle_episodes_per_s"] > 0 for row in rows)
+
+
+def test_bench_sim_gap_json():
+    r = _run("bench", "sim-gap", "--tasks", "kitting-part", "--episodes", "1", "--image-size",
+             "32", "--json")
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert res["episodes"] == 1 and list(res["tasks"]) == ["kitting-part"]
+    t = res["tasks"]["kitting-part"]
+    assert set(t) == {"pybullet_vs_mujoco", "noise_camera", "seeds"}
+    sims, noise = t["pybullet_vs_mujoco"], t["noise_camera"]
+    assert sims["poses"]["initial_poses_equal"] is True  # one scene, sampled once per seed
+    for view in ("depth", "depth_hr"):
+        for part in (sims[view], sims[view]["edge"], sims[view]["flat"], noise[view]):
+            assert {"median_mm", "p95_mm", "frac_gt_1mm", "frac_gt_5mm"} <= set(part)
+        assert sims[view]["pixels"] == sims[view]["edge"]["pixels"] + sims[view]["flat"][
+            "pixels"]
+        assert 0 < sims[view]["edge_fraction"] < 0.5
+    assert noise["backend"] == "pybullet" and noise["depth_hr"]["hole_fraction"] > 0
