@@ -293,6 +293,17 @@ def resolve(data: dict | RunSpec) -> dict:
     return out
 
 
+def recorded_value(resolved: dict, name: str) -> Any:
+    """A resolved spec's value of ``name``, also for one resolved before that field existed
+    (:data:`KEYLESS_FIELDS`): the default where it applies (``eval_depth_noise``: depth
+    observations), else null, as :func:`resolve` would have filled it."""
+    if name in resolved or name not in KEYLESS_FIELDS:
+        return resolved.get(name)
+    if name in DEPTH_FIELDS and resolved.get("observation") != "depth":
+        return None
+    return KEYLESS_FIELDS[name]
+
+
 def canonical_json(obj: dict) -> str:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"))
 

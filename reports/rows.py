@@ -18,14 +18,16 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+from c3dm.spec import KEYLESS_FIELDS, recorded_value
+
 POLICY = "policy."  # a policy setting as an axis: ``policy.<setting>``
 # Inference order of axes: the first ones become rows, derived fields come last so that they
 # are dropped when another axis determines them (``noisy_samples`` follows ``constrain``).
 AXIS_PRIORITY = (
     "method", "constrain", "task", "drift", "distractors", "eval_distractors", "backend",
-    "eval_backend", "observation", "demos", "timesteps", "epochs", "eval_episodes",
-    "batch_size", "lr", "encoder_width", "image_size", "schedule", "profile", "zoom_ratio",
-    "noisy_samples",
+    "eval_backend", "observation", "eval_depth_noise", "demos", "timesteps", "epochs",
+    "eval_episodes", "batch_size", "lr", "encoder_width", "image_size", "schedule", "profile",
+    "zoom_ratio", "noisy_samples",
 )
 NOT_AXES = ("seed",)  # aggregated over, never an axis
 
@@ -35,8 +37,11 @@ def is_finished(row: dict) -> bool:
 
 
 def cell_spec(spec: dict) -> tuple:
-    """The part of a spec that names its cell: everything but the seed."""
-    return tuple(sorted((k, _hashable(v)) for k, v in spec.items() if k not in NOT_AXES))
+    """The part of a spec that names its cell: everything but the seed. A field added after
+    rows were recorded (:data:`c3dm.spec.KEYLESS_FIELDS`) reads as it would have resolved
+    (:func:`spec_get`), so rows recorded before it share the cells of rows recorded after."""
+    full = {**{k: recorded_value(spec, k) for k in KEYLESS_FIELDS}, **spec}
+    return tuple(sorted((k, _hashable(v)) for k, v in full.items() if k not in NOT_AXES))
 
 
 def _hashable(v: Any) -> Any:
@@ -44,14 +49,21 @@ def _hashable(v: Any) -> Any:
 
 
 def spec_get(spec: dict, axis: str) -> Any:
-    """A spec's value on ``axis`` (a field, or ``policy.<setting>``)."""
+    """A spec's value on ``axis`` (a field, or ``policy.<setting>``); a field added after the
+    spec was recorded reads as it would have resolved (:func:`c3dm.spec.recorded_value`)."""
     if axis.startswith(POLICY):
         return (spec.get("policy") or {}).get(axis[len(POLICY):])
+    if axis not in spec:
+        return recorded_value(spec, axis)
     return spec.get(axis)
 
 
 def flat_items(spec: dict):
-    """``(axis, value)`` of a spec, its policy block as ``policy.<setting>`` axes."""
+    """``(axis, value)`` of a spec, its policy block as ``policy.<setting>`` axes (fields
+    added after it was recorded as they would have resolved)."""
+    for k in KEYLESS_FIELDS:
+        if k not in spec:
+            yield k, recorded_value(spec, k)
     for k, v in spec.items():
         if k == "policy" and isinstance(v, dict):
             yield from ((POLICY + name, x) for name, x in v.items())
@@ -89,6 +101,8 @@ def value_label(axis: str, v: Any) -> str:
         return "drift" if v else "no drift"
     if axis == "method":
         return method_name(v)
+    if axis == "eval_depth_noise" and isinstance(v, str):
+        return "exact depth" if v == "none" else f"{v} depth noise"
     if isinstance(v, bool):
         return f"{axis} {'on' if v else 'off'}"
     if v is None:

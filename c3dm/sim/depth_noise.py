@@ -23,7 +23,11 @@ untouched) corrupts the high-resolution height map in three steps, in this order
 :func:`noisy_views` applies the model to the high-resolution render (1.95 mm a pixel at the
 defaults: about a real camera's pixel footprint at 1 m) and derives the low-resolution map as
 its area average, as the clean path does (both views show the same noisy geometry), then
-quantises that too (a stored height map is whole millimetres at every size). Random draws
+quantises that too (a stored height map is whole millimetres at every size). The average is
+taken before clipping at the table, so the low-resolution table reads 0 as it does clean (a
+clipped average would lift it by ~0.6 mm, to 1 mm once quantised); in the high-resolution
+map the clip leaves the table's pixels at 0, 1 or 2 mm (mean ~0.6 mm), as a real pipeline
+that drops points below the table would. Random draws
 come from the generator passed in; :func:`episode_rng` makes one from an episode's seed so
 evaluation is reproducible and independent of the scene's own random stream.
 """
@@ -101,10 +105,10 @@ def _window(a: np.ndarray, r: int, op) -> np.ndarray:
 
 def add_noise(height: np.ndarray, rng: np.random.Generator, model: str, *,
               metres_per_px: float, camera_height: float = 1.0,
-              max_height: float = 1.0) -> np.ndarray:
+              max_height: float | None = 1.0) -> np.ndarray:
     """``height`` (H, W) or (H, W, 1) float32 metres above the table, as the sensor ``model``
     would have measured it (module docstring); ``"none"`` returns it unchanged. Shape and
-    dtype are kept."""
+    dtype are kept. ``max_height=None``: not clipped (below the table stays negative)."""
     if check_model(model) == "none":
         return height
     m = MODELS[model]
@@ -115,28 +119,34 @@ def add_noise(height: np.ndarray, rng: np.random.Generator, model: str, *,
     band = edge_mask(flat, m.edge_step_m, int(round(m.edge_band_m / metres_per_px)))
     dist[band & (rng.random(dist.shape) < m.edge_dropout)] = camera_height - m.fill_m
     noisy = camera_height - np.round(dist / m.quantum_m) * m.quantum_m
-    noisy = np.clip(noisy, 0.0, max_height)
+    if max_height is not None:
+        noisy = np.clip(noisy, 0.0, max_height)
     out = noisy[..., None] if h.ndim == 3 else noisy
     return out.astype(np.asarray(height).dtype)
 
 
-def quantise(height: np.ndarray, model: str, camera_height: float = 1.0) -> np.ndarray:
-    """Heights on the sensor's depth grid (the distance from the camera in whole quanta)."""
+def quantise(height: np.ndarray, model: str, camera_height: float = 1.0,
+             max_height: float = 1.0) -> np.ndarray:
+    """Heights on the sensor's depth grid (the distance from the camera in whole quanta),
+    clipped to ``[0, max_height]``."""
     if check_model(model) == "none":
         return height
     q = MODELS[model].quantum_m
     d = np.round((camera_height - np.asarray(height, np.float64)) / q) * q
-    return np.clip(camera_height - d, 0.0, None).astype(np.asarray(height).dtype)
+    return np.clip(camera_height - d, 0.0, max_height).astype(np.asarray(height).dtype)
 
 
 def noisy_views(height_hr: np.ndarray, size: int, rng: np.random.Generator, model: str, *,
                 metres_per_px: float, camera_height: float = 1.0,
                 max_height: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """``(low (size, size), high)`` noisy height maps from one clean high-resolution map
-    (H, H): the model on the high one, the low one its area average, quantised."""
+    (H, H): the model on the high one, the low one its area average (of the measurement
+    before clipping at the table, so the table's noise averages out rather than to a bias),
+    quantised; both clipped to ``[0, max_height]``."""
     import cv2
 
     hr = add_noise(height_hr, rng, model, metres_per_px=metres_per_px,
-                   camera_height=camera_height, max_height=max_height)
+                   camera_height=camera_height, max_height=None)
     low = cv2.resize(np.asarray(hr, np.float32), (size, size), interpolation=cv2.INTER_AREA)
-    return quantise(low, model, camera_height), hr
+    return (quantise(low, model, camera_height, max_height),
+            np.clip(hr, 0.0, max_height).astype(hr.dtype))

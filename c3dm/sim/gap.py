@@ -8,7 +8,8 @@ each backend then lets the scene settle (0.3 s) with its own contact model, so r
 may differ a little (``poses``: position and rotation differences of the dynamic bodies). The
 height maps (``depth`` 64 px, ``depth_hr`` 256 px at the defaults) are compared pixel by pixel:
 median and 95th percentile of the absolute difference (mm), the fraction of pixels more than
-1 mm and 5 mm apart, over all pixels and split into **edge** pixels (a depth discontinuity:
+1 mm and 5 mm apart (by over 1 um: one 1 mm quantum step is not "over 1 mm"), over all
+pixels and split into **edge** pixels (a depth discontinuity:
 the 3 x 3 height range above 10 mm in either map, widened by 2 mm, the noise model's own
 edge band, :func:`c3dm.sim.depth_noise.edge_mask`) and **flat** ones (the rest).
 
@@ -32,12 +33,13 @@ EDGE_STEP_M, EDGE_BAND_M = MODELS["camera"].edge_step_m, MODELS["camera"].edge_b
 def diff_stats(diff_m: np.ndarray) -> dict:
     """Absolute differences (metres, any shape) -> median / p95 (mm), > 1 mm and > 5 mm."""
     d = np.abs(np.asarray(diff_m, np.float64)).ravel() * 1000
+    eps = 1e-3  # 1 um: a float32 difference of exactly one 1 mm quantum is not "over 1 mm"
     if d.size == 0:
         return {"pixels": 0, "median_mm": None, "p95_mm": None, "frac_gt_1mm": None,
                 "frac_gt_5mm": None}
     return {"pixels": int(d.size), "median_mm": float(np.median(d)),
-            "p95_mm": float(np.percentile(d, 95)), "frac_gt_1mm": float((d > 1).mean()),
-            "frac_gt_5mm": float((d > 5).mean())}
+            "p95_mm": float(np.percentile(d, 95)), "frac_gt_1mm": float((d > 1 + eps).mean()),
+            "frac_gt_5mm": float((d > 5 + eps).mean())}
 
 
 def compare(a: list[np.ndarray], b: list[np.ndarray], metres_per_px: float,

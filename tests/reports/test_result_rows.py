@@ -102,3 +102,19 @@ def test_report_names_a_bad_row_file(tmp_path, capsys):
     bad.write_text('{"kind": "run", "run_key": "abcdef12"}\n')
     assert main(["report", str(bad), "--out", str(tmp_path / "r")]) == 2
     assert "rows.jsonl: lines[0]." in capsys.readouterr().err
+
+
+def test_rows_recorded_before_eval_depth_noise_read_as_it_would_have_resolved():
+    """A spec recorded before the field (none in it) reads as ``none`` for depth and null
+    for RGB: its cell is the new rows' cell at the default, and a noise axis shows it."""
+    from c3dm.spec import resolve
+    from reports.rows import cell_spec, spec_get, varying
+
+    new = resolve({"task": "kitting-part", "observation": "depth"})
+    old = {k: v for k, v in new.items() if k != "eval_depth_noise"}
+    noisy = {**new, "eval_depth_noise": "camera"}
+    assert spec_get(old, "eval_depth_noise") == "none" and cell_spec(old) == cell_spec(new)
+    assert "eval_depth_noise" in varying([old, noisy]) and cell_spec(old) != cell_spec(noisy)
+    rgb = resolve({"task": "kitting-part"})
+    rgb_old = {k: v for k, v in rgb.items() if k != "eval_depth_noise"}
+    assert spec_get(rgb_old, "eval_depth_noise") is None and cell_spec(rgb_old) == cell_spec(rgb)

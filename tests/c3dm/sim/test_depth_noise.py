@@ -47,6 +47,14 @@ def test_dropout_is_confined_to_the_band_around_depth_edges():
     assert band[120, 97:103].tolist() == [False, True, True, True, True, False]
 
 
+def test_the_low_resolution_table_stays_at_the_table():
+    """The low-res map averages the measurement before the clip at the table: no bias."""
+    table = np.zeros((256, 256), np.float32)
+    low, high = noisy_views(table, 64, episode_rng(3), "camera", metres_per_px=MPP)
+    assert low.min() == high.min() == 0.0 and low.mean() < 2e-4  # clipped first: ~1 mm
+    assert 4e-4 < high.mean() < 8e-4  # E[max(0, N(0, 1.5 mm))] on the 1 mm grid
+
+
 def test_noise_is_a_function_of_the_seed_and_none_is_the_identity():
     h = np.random.default_rng(0).uniform(0, 0.1, (64, 64)).astype(np.float32)
     a = noisy_views(h, 16, episode_rng(7), "camera", metres_per_px=MPP)
