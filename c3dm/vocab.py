@@ -24,6 +24,7 @@ BACKENDS = ("pybullet", "mujoco")
 OBSERVATIONS = ("rgb", "depth")
 DISTRACTOR_SETS = ("seen", "unseen", "mix", "none")  # mix: half the distractors unseen
 SPLITS = ("train", "validation", "test")
+FORMS = ("strict", "paper")  # a precision task's forms (TaskInfo.forms); the first is the default
 
 RUN_STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
 RUN_DONE = ("succeeded", "failed", "cancelled")
@@ -58,6 +59,18 @@ class SeedSplits:
 
 
 @dataclass(frozen=True)
+class TaskForm:
+    """One form of a task (``docs/tasks.md``): its geometry is the task class's, by ``name``
+    (one of :data:`FORMS`); ``tolerance_m``: its tightest positional tolerance, measured with
+    the oracle (``c3dm.sim.check.offset_check``); ``distractors``: its default distractor set
+    (the paper's task table: distractors only in kitting-part)."""
+
+    name: str
+    tolerance_m: float
+    distractors: str = "seen"
+
+
+@dataclass(frozen=True)
 class TaskInfo:
     """What a task is, as every layer needs to know it.
 
@@ -69,7 +82,9 @@ class TaskInfo:
     ``metres_per_unit``: how the error metrics read the task's world units; ``tolerance_m``:
     the tightest positional tolerance its success test leaves (measured with the oracle,
     ``docs/tasks.md``), ``paper_tolerance_m``: the paper's figure for the task (its task
-    table), None where there is none.
+    table), None where there is none; ``forms``: the task's forms (:class:`TaskForm`, the
+    first the default; empty: one form, ``tolerance_m`` its tolerance), chosen by the run
+    field ``task_form``.
     """
 
     name: str
@@ -83,11 +98,24 @@ class TaskInfo:
     metres_per_unit: float = 1.0
     tolerance_m: float | None = None
     paper_tolerance_m: float | None = None
+    forms: tuple[TaskForm, ...] = ()
     splits: SeedSplits = field(default_factory=SeedSplits)
 
     @property
     def simulated(self) -> bool:
         return bool(self.backends)
+
+    def form(self, name: str | None = None) -> TaskForm:
+        """The form ``name`` (None: the default); ValueError naming the valid ones."""
+        for f in self.forms:
+            if name in (None, f.name):
+                return f
+        valid = ", ".join(f.name for f in self.forms) or "(none: the task has one form)"
+        raise ValueError(f"unknown form {name!r} of task {self.name!r}; valid forms: {valid}")
+
+    def tolerance(self, form: str | None = None) -> float | None:
+        """The tightest positional tolerance of ``form`` (metres; None where not measured)."""
+        return self.form(form).tolerance_m if self.forms else self.tolerance_m
 
 
 _SIM = "c3dm.sim.tasks"
@@ -100,15 +128,19 @@ TASKS: dict[str, TaskInfo] = {t.name: t for t in (
              tolerance_m=0.04, paper_tolerance_m=0.04),
     TaskInfo("sweeping-piles", "sweeping-piles", f"{_SIM}.sweeping_piles:SweepingPiles"),
     TaskInfo("kitting-part", "kitting-part", f"{_SIM}.kitting_part:KittingPart",
-             distractors=DISTRACTOR_SETS, tolerance_m=0.005, paper_tolerance_m=0.02),
+             distractors=DISTRACTOR_SETS, paper_tolerance_m=0.02,
+             forms=(TaskForm("strict", 0.005), TaskForm("paper", 0.02))),
     TaskInfo("hang-cup", "hang-cup", f"{_SIM}.hang_cup:HangCup", distractors=DISTRACTOR_SETS,
-             tolerance_m=0.005, paper_tolerance_m=0.01),
+             paper_tolerance_m=0.01,
+             forms=(TaskForm("strict", 0.005), TaskForm("paper", 0.01, "none"))),
     TaskInfo("two-part-assembly", "two-part-assembly",
              f"{_SIM}.two_part_assembly:TwoPartAssembly", distractors=DISTRACTOR_SETS,
-             tolerance_m=0.0015, paper_tolerance_m=0.005),
+             paper_tolerance_m=0.005,
+             forms=(TaskForm("strict", 0.0015), TaskForm("paper", 0.005, "none"))),
 )}
 SIM_TASKS = tuple(name for name, t in TASKS.items() if t.simulated)
 DISTRACTOR_TASKS = tuple(name for name, t in TASKS.items() if t.distractors)
+FORM_TASKS = tuple(name for name, t in TASKS.items() if t.forms)
 
 
 def task_info(name: str) -> TaskInfo:

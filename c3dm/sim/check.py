@@ -69,3 +69,55 @@ def oracle_check(
         "episodes_per_s": episodes / wall if wall > 0 else 0.0,
         "wall_s": wall,
     }
+
+
+GRIPPER_AXES = ("x", "y", "z")  # gripper frame (c3dm.sim.gripper): pads, closing, approach
+
+
+def offset_action(action: np.ndarray, stage: str, axis: str, d: float) -> np.ndarray:
+    """``action`` with its ``stage`` pose (``pick`` | ``place``) moved ``d`` metres along
+    ``axis`` of the gripper's frame at that pose (``x``: the pads' width, ``y``: the closing
+    axis, ``z``: the approach axis)."""
+    from c3dm.sim.geometry import euler_zxy_to_quat, rotate
+
+    if stage not in ("pick", "place") or axis not in GRIPPER_AXES:
+        raise ValueError(f"stage must be pick or place and axis one of x, y, z; got "
+                         f"{stage!r}, {axis!r}")
+    a = np.array(action, np.float64)
+    k = 0 if stage == "pick" else 6
+    unit = np.eye(3)[GRIPPER_AXES.index(axis)]
+    a[k:k + 3] += d * rotate(euler_zxy_to_quat(*a[k + 3:k + 6]), unit)
+    return a
+
+
+def offset_check(task: str, backend: str, seeds, stage: str, axis: str, offsets,
+                 progress=None, **env_kwargs) -> dict:
+    """A task's positional tolerance, measured with the oracle: each seed's oracle action with
+    its pick or place moved by each of ``offsets`` (metres, signed) along one gripper axis
+    (:func:`offset_action`). ``passes[d]`` = successes over ``len(seeds)``; ``tolerance_m``:
+    the largest ``|d|`` up to which every offset (both signs, where measured) succeeded on every
+    seed; ``fails_m``: the smallest ``|d|`` with a failure (None: none failed)."""
+    env = SimEnv(task=task, backend=backend, **{"views": (), **env_kwargs})
+    seeds, offsets = [int(s) for s in seeds], sorted(float(d) for d in offsets)
+    passes = {d: 0 for d in offsets}
+    try:
+        for seed in seeds:
+            for d in offsets:
+                env.reset(seed=seed)
+                a = offset_action(env.oracle_action(), stage, axis, d)
+                ok = bool(env.step(a)[4]["success"])
+                passes[d] += ok
+                if progress is not None:
+                    progress({"seed": seed, "offset": d, "success": ok})
+    finally:
+        env.close()
+    n = len(seeds)
+    bad = sorted(abs(d) for d in offsets if passes[d] < n)
+    fails = bad[0] if bad else None
+    good = [abs(d) for d in offsets if passes[d] == n and (fails is None or abs(d) < fails)]
+    return {
+        "task": task, "backend": backend, "stage": stage, "axis": axis, "seeds": seeds,
+        "options": {**env.task.options, "physics": env.physics},
+        "passes": {f"{d:+.4f}": passes[d] for d in offsets},
+        "tolerance_m": max(good) if good else 0.0, "fails_m": fails,
+    }

@@ -9,6 +9,10 @@ and the gripper's approach corridors (extra discs a task adds) stay clear.
 ``pick_tolerance`` = (metres, degrees): how far a grasp may be off the oracle's and still
 succeed, stated per task and checked by the tests; the oracle reads the simulated state and adds
 no noise, so it stays within it.
+
+``form`` (``strict`` | ``paper``, the catalogue's ``TaskInfo.forms``): the task's geometry;
+``distractors`` left out takes the form's default set (the paper's table: none in hang-cup's
+and two-part-assembly's paper forms).
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from c3dm.sim.scene import (
 )
 from c3dm.sim.tasks.base import Task, check_choice
 from c3dm.sim.tasks.place_red_in_green import DISTRACTOR_SETS, _unseen_shape
+from c3dm.vocab import task_info
 
 PI = math.pi
 
@@ -83,15 +88,20 @@ class GripperTask(Task):
     pick_tolerance = (0.005, 10.0)
     default_distractors = (2, 5)
 
-    def __init__(self, distractors: str = "seen", n_distractors: tuple[int, int] | None = None):
+    def __init__(self, distractors: str | None = None,
+                 n_distractors: tuple[int, int] | None = None, form: str | None = None):
         super().__init__()
+        info = task_info(self.name)
+        self.form = info.form(form).name
+        distractors = info.form(form).distractors if distractors is None else distractors
         check_choice("distractor set", distractors, DISTRACTOR_SETS)
         self.distractors = distractors
         self.n_distractors = tuple(int(v) for v in (n_distractors or self.default_distractors))
 
     @property
     def options(self) -> dict:
-        return {"distractors": self.distractors}
+        default = self.form == task_info(self.name).form().name  # recorded as before forms
+        return {"distractors": self.distractors, **({} if default else {"form": self.form})}
 
     # ---- scene helpers -------------------------------------------------------------------------
     def new_scene(self) -> tuple[Scene, list[tuple[float, float, float]]]:

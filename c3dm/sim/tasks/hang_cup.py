@@ -48,14 +48,12 @@ from c3dm.sim.tasks import parts as P
 from c3dm.sim.tasks.gripper_task import PI, GripperTask, pose_space, world_point
 
 S_RELEASE = 0.06  # where along the hook arm the handle is released (m from the post top)
-ARM_AT_RELEASE = (0.050, 0.053)  # the hook arm's axis in the cup's x-z plane at release
-# gripper frame at the grasp: x_g = -z_cup, y_g = -x_cup, z_g = y_cup (tool point = CUP_GRASP)
-ARM_IN_GRIP = (P.CUP_GRASP[2] - ARM_AT_RELEASE[1], P.CUP_GRASP[0] - ARM_AT_RELEASE[0], 0.0)
-# where the arm ends up touching the handle: the top bar's and the outer bar's inner corner
-HANG_CONTACT = (
-    P.HANDLE_X - P.HANDLE_BAR / 2 - P.ARM_R,
-    P.HANDLE_Z[1] - P.HANDLE_BAR / 2 - P.ARM_R,
-)
+# The hook arm's axis in the cup's x-z plane at release. Strict: 4 mm clear of the top and the
+# outer bars' inner corner, where it ends up touching the handle. Paper: mid-hole radially (13 mm
+# clear of the outer bar and the wall), 14 mm under the top bar and 12 mm above the inner
+# finger (a place 1 cm low must not leave the handle resting on the opened finger, which would
+# carry the cup off as it backs out); it ends up touching the top bar just above.
+ARM_AT_RELEASE = {"strict": (0.050, 0.053), "paper": (0.047, 0.052)}
 OFF_TABLE = 0.01
 
 
@@ -66,9 +64,21 @@ class HangCup(GripperTask):
     pick_tolerance = (0.005, 10.0)
     default_distractors = (2, 4)
 
-    def __init__(self, distractors: str = "seen", n_distractors: tuple[int, int] | None = None):
-        super().__init__(distractors, n_distractors)
+    def __init__(self, distractors: str | None = None,
+                 n_distractors: tuple[int, int] | None = None, form: str | None = None):
+        super().__init__(distractors, n_distractors, form)
         self.beta = math.radians(30)
+        self.handle = h = P.HANDLES[self.form]
+        self.post_h = P.POST_HEIGHTS[self.form]
+        if self.form == "paper":  # each finger 12 mm clear of the 8 mm bar
+            self.jaw_open, self.pick_tolerance = 0.016, (0.01, 10.0)
+        # where the arm ends up touching the handle (strict: the top and outer bars' inner
+        # corner; paper: the top bar, above the arm)
+        arm, top = ARM_AT_RELEASE[self.form], h.bars[1] - P.HANDLE_BAR / 2 - P.ARM_R
+        x = h.x - P.HANDLE_BAR / 2 - P.ARM_R if self.form == "strict" else arm[0]
+        self.hang_contact = (x, top)
+        # gripper frame at the grasp: x_g = -z_cup, y_g = -x_cup, z_g = y_cup (tool point = grasp)
+        self.arm_in_grip = (h.grasp[2] - arm[1], h.grasp[0] - arm[0], 0.0)
 
     @property
     def space(self) -> ActionSpace:
@@ -79,15 +89,16 @@ class HangCup(GripperTask):
     def layout(self, rng: np.random.Generator) -> Scene | None:
         scene, placed = self.new_scene()
         self.beta = float(rng.uniform(math.radians(15), math.radians(30)))
-        parts = P.y_hanger_parts(self.beta)
+        parts = P.y_hanger_parts(self.beta, self.post_h)
         hanger = Body("hanger", parts, COLORS["kit"], mass=0.0, friction=1.0, tag="hanger")
-        cup = Body("cup", P.cup_parts(), COLORS["cup"], mass=0.08, friction=0.8, tag="cup")
+        cup = Body("cup", P.cup_parts(self.handle), COLORS["cup"], mass=0.08, friction=0.8,
+                   tag="cup")
         if not self.put(scene, rng, cup, placed, margin=0.02, radius=0.075):
             return None
         # keep the approach corridors clear: the pick hover and the cup at the place hover
         cq = np.asarray(cup.quat)
         for d in (0.05, 0.1, 0.15, 0.2):  # the palm and wrist reach 10 cm behind the hover
-            p = world_point((np.asarray(cup.pos), cq), (P.HANDLE_X, d, 0.0))
+            p = world_point((np.asarray(cup.pos), cq), (self.handle.x, d, 0.0))
             placed.append((float(p[0]), float(p[1]), 0.045))
         if not self.put(scene, rng, hanger, placed, margin=0.02, radius=0.1):
             return None
@@ -108,20 +119,20 @@ class HangCup(GripperTask):
         down = np.array([0.0, 0.0, -1.0]) - (-a[2]) * a
         e1 = down / np.linalg.norm(down)
         e2 = np.cross(a, e1)
-        com = centre_of_mass(Body("cup", P.cup_parts(), COLORS["cup"]))
+        com = centre_of_mass(Body("cup", P.cup_parts(self.handle), COLORS["cup"]))
         # (arm -> centre of mass) in the gripper frame at the grasp: x_g = -z_cup, y_g = -x_cup
-        v = (-(com[2] - HANG_CONTACT[1]), -(com[0] - HANG_CONTACT[0]))
+        v = (-(com[2] - self.hang_contact[1]), -(com[0] - self.hang_contact[0]))
         al = math.atan2(v[1], v[0])
         xg = math.cos(al) * e1 - math.sin(al) * e2
         yg = math.sin(al) * e1 + math.cos(al) * e2
         q = matrix_to_quat(np.column_stack([xg, yg, a]))
-        arm = hanger_pos + rotate(axis_quat("z", yaw), P.arm_point(self.beta, S_RELEASE))
-        return arm - rotate(q, ARM_IN_GRIP), q
+        arm = hanger_pos + rotate(axis_quat("z", yaw), P.arm_point(self.beta, S_RELEASE, self.post_h))
+        return arm - rotate(q, self.arm_in_grip), q
 
     # ---- oracle and success ------------------------------------------------------------------
     def oracle(self, sim: Backend) -> np.ndarray:
         cup = sim.pose("cup")
-        grasp = world_point(cup, P.CUP_GRASP)
+        grasp = world_point(cup, self.handle.grasp)
         pick_yaw = wrap_angle(yaw_of(cup[1]) + PI / 2, 2 * PI)
         h = self.scene.body("hanger")
         yaw = yaw_of(h.quat)
@@ -132,19 +143,19 @@ class HangCup(GripperTask):
     def lowest(self, sim: Backend) -> float:
         """Lowest z of the cup's floor rim and handle corners (world, m)."""
         pos, q = sim.pose("cup")
-        r, hx = P.CUP_R, P.HANDLE_X + P.HANDLE_BAR / 2
+        r, hx = P.CUP_R, self.handle.x + P.HANDLE_BAR / 2
         pts = [(r * math.cos(a), r * math.sin(a), 0.0) for a in np.linspace(0, 2 * PI, 12)]
         pts += [(r * math.cos(a), r * math.sin(a), P.CUP_H) for a in np.linspace(0, 2 * PI, 12)]
-        pts += [(hx, 0.0, P.HANDLE_Z[0] - P.HANDLE_BAR / 2), (hx, 0.0, P.HANDLE_Z[1])]
+        pts += [(hx, 0.0, self.handle.bars[0] - P.HANDLE_BAR / 2), (hx, 0.0, self.handle.bars[1])]
         return float(min(world_point((pos, q), p)[2] for p in pts))
 
     def skeleton(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """The hanger's axes as world segments: the hook arm, the other arm, the post."""
         h = self.scene.body("hanger")
         length = 2 * P.ARM_HALF + P.ARM_R
-        tip = np.asarray(P.arm_point(self.beta, length))
-        fork = np.asarray(P.arm_point(self.beta, 0.0))
-        top = np.array([0.0, 0.0, P.POST_H + P.POST_STUB])
+        tip = np.asarray(P.arm_point(self.beta, length, self.post_h))
+        fork = np.asarray(P.arm_point(self.beta, 0.0, self.post_h))
+        top = np.array([0.0, 0.0, self.post_h + P.POST_STUB])
         local = [(fork, tip), (fork, tip * [-1, 1, 1]), (np.array([0.0, 0.0, 0.01]), top)]
         return [tuple(np.asarray(h.pos) + rotate(h.quat, p) for p in seg) for seg in local]
 
@@ -162,7 +173,8 @@ class HangCup(GripperTask):
                 continue
             t = y0 / (y0 - y1)
             x, z = x0 + t * (x1 - x0), z0 + t * (z1 - z0)
-            if P.CUP_R - m <= x <= P.HANDLE_X + m and P.HANDLE_Z[0] - m <= z <= P.HANDLE_Z[1] + m:
+            hx, (z0, z1) = self.handle.x, self.handle.bars
+            if P.CUP_R - m <= x <= hx + m and z0 - m <= z <= z1 + m:
                 return True
         return False
 

@@ -48,11 +48,20 @@ class KittingPart(GripperTask):
         no = ((0.0, 0.0), (0.0, 0.0))
         return pose_space(self.workspace, (0.0, 0.1), (-PI / 2, PI / 2), no, no, (-PI, PI))
 
+    def __init__(self, distractors: str | None = None,
+                 n_distractors: tuple[int, int] | None = None, form: str | None = None):
+        super().__init__(distractors, n_distractors, form)
+        self.boss = P.BOSSES[self.form]
+        if self.form == "paper":  # the jaw opens fully to clear the thin boss by 24 mm a side
+            self.jaw_open, self.pick_tolerance = 0.03, (0.02, 15.0)
+
     def layout(self, rng: np.random.Generator) -> Scene | None:
         scene, placed = self.new_scene()
         steel = COLORS["steel"]
-        kit = Body("kit", P.kit_parts(), COLORS["kit"], mass=0.0, tag="kit")
-        base = Body("base", P.truck_base_parts(), steel, mass=0.1, friction=0.8, tag="base")
+        kit = Body("kit", P.kit_parts(P.KIT_CLEARANCE[self.form]), COLORS["kit"], mass=0.0,
+                   tag="kit")
+        base = Body("base", P.truck_base_parts(self.boss), steel, mass=0.1, friction=0.8,
+                    tag="base")
         others = [
             Body("hanger", P.hanger_lying_parts(), steel, mass=0.08, tag="part"),
             Body("kingpin", P.kingpin_parts(), steel, mass=0.04, tag="part"),
@@ -73,12 +82,12 @@ class KittingPart(GripperTask):
     def oracle(self, sim: Backend) -> np.ndarray:
         base = sim.pose("base")
         kit_pos, kit_q = self.scene.body("kit").pos, np.asarray(self.scene.body("kit").quat)
-        grasp = world_point(base, P.BASE_GRASP)
+        grasp = world_point(base, self.boss.grasp)
         yaw = yaw_of(base[1])
         pick_yaw = wrap_angle(yaw, PI)  # closing along the base's y (either way round)
         # the same gripper-in-base yaw with the base at the kit's pose
         place_yaw = wrap_angle(yaw_of(kit_q) + pick_yaw - yaw, 2 * PI)
-        place = world_point((np.asarray(kit_pos), kit_q), P.BASE_GRASP)
+        place = world_point((np.asarray(kit_pos), kit_q), self.boss.grasp)
         place[2] += RELEASE_GAP
         return np.array([*grasp, pick_yaw, 0.0, 0.0, *place, place_yaw, 0.0, 0.0])
 

@@ -45,6 +45,11 @@ class TwoPartAssembly(GripperTask):
         no = ((0.0, 0.0), (0.0, 0.0))
         return pose_space(self.workspace, (0.0, 0.12), (-PI / 2, PI / 2), no, no, (-PI / 2, PI / 2))
 
+    def __init__(self, distractors: str | None = None,
+                 n_distractors: tuple[int, int] | None = None, form: str | None = None):
+        super().__init__(distractors, n_distractors, form)
+        self.hole_half = P.HOLE_HALVES[self.form]
+
     def layout(self, rng: np.random.Generator) -> Scene | None:
         scene, placed = self.new_scene()
         kit = COLORS["kit"]
@@ -63,7 +68,8 @@ class TwoPartAssembly(GripperTask):
             tag="hanger",
         )
         scene.bodies.append(part)
-        base = Body("base", P.assembly_base_parts(), COLORS["steel"], mass=0.5, tag="base")
+        base = Body("base", P.assembly_base_parts(self.hole_half), COLORS["steel"], mass=0.5,
+                    tag="base")
         if not self.put(scene, rng, base, placed, margin=0.03):
             return None
         self.add_distractors(scene, rng, placed)
