@@ -129,14 +129,14 @@ TASKS: dict[str, TaskInfo] = {t.name: t for t in (
     TaskInfo("sweeping-piles", "sweeping-piles", f"{_SIM}.sweeping_piles:SweepingPiles"),
     TaskInfo("kitting-part", "kitting-part", f"{_SIM}.kitting_part:KittingPart",
              distractors=DISTRACTOR_SETS, paper_tolerance_m=0.02,
-             forms=(TaskForm("strict", 0.005), TaskForm("paper", 0.02))),
+             forms=(TaskForm("strict", 0.003), TaskForm("paper", 0.015))),
     TaskInfo("hang-cup", "hang-cup", f"{_SIM}.hang_cup:HangCup", distractors=DISTRACTOR_SETS,
              paper_tolerance_m=0.01,
-             forms=(TaskForm("strict", 0.005), TaskForm("paper", 0.01, "none"))),
+             forms=(TaskForm("strict", 0.004), TaskForm("paper", 0.01, "none"))),
     TaskInfo("two-part-assembly", "two-part-assembly",
              f"{_SIM}.two_part_assembly:TwoPartAssembly", distractors=DISTRACTOR_SETS,
              paper_tolerance_m=0.005,
-             forms=(TaskForm("strict", 0.0015), TaskForm("paper", 0.005, "none"))),
+             forms=(TaskForm("strict", 0.0015), TaskForm("paper", 0.0045, "none"))),
 )}
 SIM_TASKS = tuple(name for name, t in TASKS.items() if t.simulated)
 DISTRACTOR_TASKS = tuple(name for name, t in TASKS.items() if t.distractors)

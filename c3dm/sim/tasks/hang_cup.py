@@ -126,7 +126,8 @@ class HangCup(GripperTask):
         xg = math.cos(al) * e1 - math.sin(al) * e2
         yg = math.sin(al) * e1 + math.cos(al) * e2
         q = matrix_to_quat(np.column_stack([xg, yg, a]))
-        arm = hanger_pos + rotate(axis_quat("z", yaw), P.arm_point(self.beta, S_RELEASE, self.post_h))
+        arm = P.arm_point(self.beta, S_RELEASE, self.post_h)
+        arm = hanger_pos + rotate(axis_quat("z", yaw), arm)
         return arm - rotate(q, self.arm_in_grip), q
 
     # ---- oracle and success ------------------------------------------------------------------

@@ -53,9 +53,10 @@ class Boss:
 
 # paper form: a 4 cm long, 12 mm wide boss (4 mm ears, 4 mm slot) running from the plate onto
 # the tongue: the 6 cm jaw clears it by 24 mm a side and the 12 mm pads still hold it 2 cm off
-# along it; the kit leaves 2.5 cm, more than the 2 cm the success test allows
+# along it; the kit leaves 19.5 mm (4 mm), so its walls stop the base within the 2 cm the
+# success test allows
 BOSSES = {"strict": Boss(), "paper": Boss((0.019, 0.002, 0.011), 0.039, 0.004)}
-KIT_CLEARANCE = {"strict": 0.004, "paper": 0.025}
+KIT_CLEARANCE = {"strict": 0.004, "paper": 0.0195}
 
 
 def truck_base_parts(boss: Boss = BOSSES["strict"]) -> tuple[Part, ...]:
