@@ -20,32 +20,39 @@ from c3dm.vocab import task_info
 
 
 def make_episodes(task: str, *, backend: str | None = None, observation: str | None = None,
-                  image_size: int = 64, distractors: str | None = None, hr_factor: int = 4):
+                  image_size: int = 64, distractors: str | None = None, hr_factor: int = 4,
+                  form: str | None = None):
     """The episodes of ``task`` (module docstring); options a task does not take are
-    ignored when ``None`` and refused otherwise."""
+    ignored when ``None`` and refused otherwise (``form``: the task's form, ``TaskInfo.forms``)."""
     info = task_info(task)
+    if form is not None:
+        info.form(form)  # ValueError naming the valid forms
     if not info.simulated:
-        if backend or observation not in (None, "rgb") or distractors:
-            raise ValueError(f"task {task!r} has no simulator: no backend, observation or "
-                             "distractors")
+        if backend or observation not in (None, "rgb") or distractors or form:
+            raise ValueError(f"task {task!r} has no simulator: no backend, observation, "
+                             "distractors or form")
         module, cls = info.impl.split(":")
         return getattr(importlib.import_module(module), cls)(image_size=image_size,
                                                              hr_factor=hr_factor)
     from c3dm.sim.env import SimEnv
 
     options = {"distractors": distractors} if distractors else {}
+    if form is not None:
+        options["form"] = form
     return SimEnv(task=task, backend=backend or info.backends[0],
                   observation=observation or "rgb", image_size=image_size,
                   hr_factor=hr_factor, **options)
 
 
 def record_demos(task: str, n: int, seed0: int, out: str | Path, *, backend: str | None = None,
-                 image_size: int = 64, distractors: str | None = None, progress=None) -> dict:
+                 image_size: int = 64, distractors: str | None = None, form: str | None = None,
+                 progress=None) -> dict:
     """Run the oracle on seeds ``seed0, seed0 + 1, ...`` until ``n`` episodes succeeded and
     record them (both observations of a simulated task: ``read_demos`` picks one)."""
     from c3dm.sim.demos import record_demos as record
 
-    env = make_episodes(task, backend=backend, image_size=image_size, distractors=distractors)
+    env = make_episodes(task, backend=backend, image_size=image_size, distractors=distractors,
+                        form=form)
     return record(task, backend or "none", n, seed0, out, image_size=image_size,
                   progress=progress, env=env)
 

@@ -27,6 +27,11 @@ seed, distractor set and image size; the model on those plus everything that cha
 ``timesteps``, ``eval_backend``, ``eval_distractors``, ``eval_episodes`` and ``eval_split``
 only change the evaluation: a sweep over them trains once per seed.
 
+``task_form`` (``strict`` | ``paper``; tasks with forms, :attr:`c3dm.vocab.TaskInfo.forms`) is
+the task's geometry, so the demonstrations' key depends on it; its default ``strict`` and the
+null of other tasks are left out of every key (:data:`KEYLESS`), so keys recorded before it are
+still valid. Left out, ``distractors`` is the form's default set (paper form: the paper's table).
+
 ``eval_split``: ``test`` (the held-out episodes every reported figure uses) or ``validation``
 (a disjoint range of episodes: choose settings there, never on ``test``); see
 :class:`c3dm.vocab.SeedSplits`.
@@ -41,7 +46,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from c3dm.methods import Method, method, method_fields, methods
-from c3dm.vocab import BACKENDS, DISTRACTOR_SETS, OBSERVATIONS, TASKS
+from c3dm.vocab import BACKENDS, DISTRACTOR_SETS, FORMS, OBSERVATIONS, TASKS
 
 SPEC_VERSION = 2  # part of every key: bump when a stage's output changes meaning
 
@@ -56,12 +61,13 @@ PROFILES: dict[str, dict[str, Any]] = {
 }
 COMMON_DEFAULTS: dict[str, Any] = {
     "backend": "pybullet", "observation": "rgb", "distractors": "seen", "timesteps": 10,
-    "seed": 0, "eval_split": "test",
+    "seed": 0, "eval_split": "test", "task_form": FORMS[0],
 }
 SIM_FIELDS = ("backend", "eval_backend", "observation")
 DISTRACTOR_FIELDS = ("distractors", "eval_distractors")
 
-DEMO_FIELDS = ("task", "backend", "demos", "seed", "distractors", "image_size")
+DEMO_FIELDS = ("task", "backend", "demos", "seed", "distractors", "image_size", "task_form")
+KEYLESS = {"task_form": FORMS[0]}  # fields added later: at this value (or null) out of the keys
 MODEL_FIELDS = DEMO_FIELDS + ("observation", "method", "epochs", "batch_size", "lr", "policy")
 STAGE_FIELDS = {"demos": DEMO_FIELDS, "model": MODEL_FIELDS, "eval": None}  # None: all fields
 
@@ -88,6 +94,7 @@ class RunSpec(BaseModel):
     eval_backend: Literal[BACKENDS] | None = None  # type: ignore[valid-type]
     observation: Literal[OBSERVATIONS] | None = None  # type: ignore[valid-type]
     distractors: Literal[DISTRACTOR_SETS] | None = None  # type: ignore[valid-type]
+    task_form: Literal[FORMS] | None = None  # type: ignore[valid-type]
     eval_distractors: Literal[DISTRACTOR_SETS] | None = None  # type: ignore[valid-type]
     constrain: Literal["zoom", "mask"] | None = None
     drift: bool | None = None
@@ -192,6 +199,8 @@ def _keep(task: str, m: Method, settings: dict) -> set[str]:
         out -= set(SIM_FIELDS)
     if not info.distractors:
         out -= set(DISTRACTOR_FIELDS)
+    if not info.forms:
+        out.discard("task_form")
     out -= method_fields() - m.reads
     out -= m.inapplicable(settings)
     return out
@@ -258,6 +267,8 @@ def resolve(data: dict | RunSpec) -> dict:
         else:
             value = getattr(spec, name)
             out[name] = profile.get(name, COMMON_DEFAULTS.get(name)) if value is None else value
+    if out["task_form"] is not None and spec.distractors is None:
+        out["distractors"] = TASKS[spec.task].form(out["task_form"]).distractors
     if "eval_backend" in keep and out["eval_backend"] is None:
         out["eval_backend"] = out["backend"]
     if "eval_distractors" in keep and out["eval_distractors"] is None:
@@ -273,7 +284,7 @@ def canonical_json(obj: dict) -> str:
 
 
 def _hash(kind: str, obj: dict) -> str:
-    fields = dict(obj)
+    fields = {k: v for k, v in obj.items() if not (k in KEYLESS and v in (None, KEYLESS[k]))}
     if kind != "demos":
         m = method(obj["method"])
         fields["method_version"] = m.version
@@ -294,7 +305,7 @@ def stage_keys(resolved: dict) -> dict[str, str]:
     """``{"demos", "model", "eval"}`` -> content key of exactly the fields each depends on."""
     out = {}
     for stage, fields in STAGE_FIELDS.items():
-        part = resolved if fields is None else {f: resolved[f] for f in fields}
+        part = resolved if fields is None else {f: resolved.get(f) for f in fields}
         out[stage] = _hash(stage, part)
     return out
 

@@ -22,8 +22,8 @@ POLICY = "policy."  # a policy setting as an axis: ``policy.<setting>``
 # Inference order of axes: the first ones become rows, derived fields come last so that they
 # are dropped when another axis determines them (``noisy_samples`` follows ``constrain``).
 AXIS_PRIORITY = (
-    "method", "constrain", "task", "drift", "distractors", "eval_distractors", "backend",
-    "eval_backend", "observation", "demos", "timesteps", "epochs", "eval_episodes",
+    "method", "constrain", "task", "task_form", "drift", "distractors", "eval_distractors",
+    "backend", "eval_backend", "observation", "demos", "timesteps", "epochs", "eval_episodes",
     "batch_size", "lr", "encoder_width", "image_size", "schedule", "profile", "zoom_ratio",
     "noisy_samples",
 )
@@ -35,8 +35,13 @@ def is_finished(row: dict) -> bool:
 
 
 def cell_spec(spec: dict) -> tuple:
-    """The part of a spec that names its cell: everything but the seed."""
-    return tuple(sorted((k, _hashable(v)) for k, v in spec.items() if k not in NOT_AXES))
+    """The part of a spec that names its cell: everything but the seed (and a field added
+    later at its keyless default, :data:`c3dm.spec.KEYLESS`, so rows from before it share
+    their cells with rows after it)."""
+    from c3dm.spec import KEYLESS
+
+    return tuple(sorted((k, _hashable(v)) for k, v in spec.items() if k not in NOT_AXES
+                        and not (k in KEYLESS and v in (None, KEYLESS[k]))))
 
 
 def _hashable(v: Any) -> Any:
@@ -87,6 +92,8 @@ def label(axes: Sequence[str], values: Sequence[Any]) -> str:
 def value_label(axis: str, v: Any) -> str:
     if axis == "drift" and isinstance(v, bool):
         return "drift" if v else "no drift"
+    if axis == "task_form" and v is not None:
+        return f"{v} form"
     if axis == "method":
         return method_name(v)
     if isinstance(v, bool):

@@ -53,7 +53,8 @@ def make_env(r: dict):
     from c3dm.episodes import make_episodes
 
     env = make_episodes(r["task"], backend=r["eval_backend"], observation=r["observation"],
-                        image_size=r["image_size"], distractors=r["eval_distractors"])
+                        image_size=r["image_size"], distractors=r["eval_distractors"],
+                        form=r.get("task_form"))
     if env.task.primitive == "pick_place":
         env.max_steps = 1
     return env

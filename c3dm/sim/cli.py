@@ -12,7 +12,7 @@ import os
 import sys
 
 from c3dm.vocab import BACKENDS as BACKEND_NAMES
-from c3dm.vocab import DISTRACTOR_SETS, DISTRACTOR_TASKS, OBSERVATIONS
+from c3dm.vocab import DISTRACTOR_SETS, DISTRACTOR_TASKS, FORM_TASKS, OBSERVATIONS, task_info
 from c3dm.vocab import SIM_TASKS as TASK_NAMES
 
 
@@ -59,6 +59,13 @@ def _env_options(args) -> dict:
                 f"{', '.join(DISTRACTOR_SETS)}"
             )
         opts["distractors"] = args.distractors
+    if getattr(args, "form", None) is not None:
+        if args.task not in FORM_TASKS:
+            raise _usage(f"--form applies only to {', '.join(FORM_TASKS)}")
+        try:
+            opts["form"] = task_info(args.task).form(args.form).name
+        except ValueError as exc:
+            raise _usage(str(exc)) from None
     if getattr(args, "physics", None) is not None:
         from c3dm.sim.backend import PHYSICS
 
@@ -108,6 +115,13 @@ def _add_common(p: argparse.ArgumentParser, episodes: bool = True) -> None:
         metavar="SET",
         help="tasks with distractors (all but sweeping-piles): seen (default), unseen, mix or "
         "none",
+    )
+    p.add_argument(
+        "--form",
+        default=None,
+        metavar="FORM",
+        help=f"{', '.join(FORM_TASKS)}: strict (default) or paper (the paper's tolerances and "
+        "distractor defaults; docs/tasks.md)",
     )
     p.add_argument(
         "--observation", default=None, metavar="OBS", help="rgb (default) or depth (height map)"

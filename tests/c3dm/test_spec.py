@@ -94,7 +94,9 @@ CHANGES = {
     "timesteps": 5, "demos": 12, "epochs": 7, "batch_size": 16, "lr": 3e-4,
     "noisy_samples": 4, "zoom_ratio": 0.3, "schedule": "cos2", "encoder_width": 32,
     "image_size": 96, "eval_episodes": 20, "seed": 9, "eval_split": "validation",
+    "task_form": "paper",
 }
+BASES = {"task_form": {"task": "kitting-part", "method": "c3dm"}}  # fields PRG does not have
 EVAL_ONLY = {"timesteps", "eval_backend", "eval_distractors", "eval_episodes", "eval_split",
              "profile"}
 
@@ -105,18 +107,19 @@ def test_every_field_has_a_change_case():
 
 @pytest.mark.parametrize("field", sorted(CHANGES))
 def test_stage_keys_change_exactly_when_their_fields_change(field):
-    base = resolve(BASE)
+    base = resolve(BASES.get(field, BASE))
     if field == "profile":  # the profile fills defaults: compare with the values pinned
         changed = resolve({**BASE, **{k: base[k] for k in ("demos", "epochs", "batch_size",
                                                            "lr", "encoder_width",
                                                            "eval_episodes")}, "profile": "paper"})
     else:
-        changed = resolve({**BASE, field: CHANGES[field]})
+        changed = resolve({**BASES.get(field, BASE), field: CHANGES[field]})
     differs = {f for f in FIELDS if changed[f] != base[f]}
     k0, k1 = stage_keys(base), stage_keys(changed)
     assert k0["eval"] != k1["eval"] and run_key(base) != run_key(changed)
     assert (k0["demos"] != k1["demos"]) == bool(differs & {"task", "backend", "demos", "seed",
-                                                           "distractors", "image_size"})
+                                                           "distractors", "image_size",
+                                                           "task_form"})
     assert (k0["model"] != k1["model"]) == bool(differs & set(MODEL_FIELDS))
     if field in EVAL_ONLY:
         assert k0["model"] == k1["model"] and k0["demos"] == k1["demos"]
@@ -199,3 +202,37 @@ def test_a_setting_added_later_keeps_the_keys_of_results_recorded_before_it():
     bf16 = resolve({**spec, "policy": {**spec["policy"], "precision": "bf16"}})
     assert stage_keys(bf16)["demos"] == recorded["demos"]
     assert stage_keys(bf16)["model"] != recorded["model"]
+
+
+def test_task_form_applies_to_the_tasks_with_forms_and_keeps_the_recorded_keys():
+    """``task_form`` came after these rows: its default (``strict``; null for a task without
+    forms) leaves every key as recorded; the paper form is new demonstrations; a task without
+    forms refuses it; left out, ``distractors`` follows the form (the paper's table)."""
+    import json
+    from pathlib import Path
+
+    from c3dm.vocab import FORM_TASKS
+
+    assert FORM_TASKS == ("kitting-part", "hang-cup", "two-part-assembly")
+    path = Path(__file__).resolve().parents[2] / "docs/results/2026-12-16-baselines-study"
+    rows = [json.loads(line) for line in (path / "rows.jsonl").read_text().splitlines()]
+    for task in ("kitting-part", "place-red-in-green"):
+        row = next(r for r in rows if r["spec"]["task"] == task)
+        resolved = resolve(row["spec"])
+        assert resolved["task_form"] == ("strict" if task in FORM_TASKS else None)
+        assert run_key(resolved) == row["run_key"] and stage_keys(resolved) == row["stage_keys"]
+    strict = resolve({"task": "hang-cup"})
+    paper = resolve({"task": "hang-cup", "task_form": "paper"})
+    assert strict["distractors"] == "seen" and paper["distractors"] == "none"
+    assert paper["eval_distractors"] == "none"
+    assert resolve({"task": "kitting-part", "task_form": "paper"})["distractors"] == "seen"
+    seen = resolve({"task": "hang-cup", "task_form": "paper", "distractors": "seen"})
+    assert stage_keys(seen)["demos"] != stage_keys(strict)["demos"] != stage_keys(paper)["demos"]
+    assert resolve({"task": "hang-cup", "task_form": "strict"}) == strict
+    for bad, path_msg in (({"task_form": "paper"}, "does not apply to task"),
+                          ({"task": "hang-cup", "task_form": "loose"}, "strict")):
+        with pytest.raises(SpecError) as exc:
+            resolve(bad)
+        assert exc.value.details[0]["path"] == "task_form"
+        assert path_msg in exc.value.details[0]["message"]
+    assert "task_form" not in drop_inapplicable({"task": "synthetic", "task_form": "paper"})
