@@ -182,15 +182,18 @@ def test_the_tolerance_table_in_tasks_md_is_what_the_catalogue_and_frames_give()
     assert ImageFrame.top_down((0.25, 0.75), (-0.25, 0.25), 64, 16).metres_per_px(0.2) == \
         pytest.approx(0.1 / 64)  # the window's pixels limit it
     doc = (Path(__file__).resolve().parents[2] / "docs" / "tasks.md").read_text()
-    rows = re.findall(r"^\| `([a-z-]+)` \| ([\d.]+) / ([\d.]+) mm \| \**([\d.]+)\** / ([\d.]+) "
-                      r"\| ([\d.]+) / ([\d.]+) \|$", doc, re.M)
-    tasks = {t for t, info in TASKS.items() if info.tolerance_m}
-    assert {r[0] for r in rows} == tasks
-    for task, ours, paper, *px in rows:
+    rows = re.findall(r"^\| `([a-z-]+)` \| ([a-z]+|-) \| ([\d.]+) / ([\d.]+) mm \| \**([\d.]+)\** "
+                      r"/ ([\d.]+) \| ([\d.]+) / ([\d.]+) \|$", doc, re.M)
+    want_rows = {(t, f.name) for t, info in TASKS.items() for f in info.forms}
+    want_rows |= {(t, "-") for t, info in TASKS.items() if info.tolerance_m and not info.forms}
+    assert {r[:2] for r in rows} == want_rows and len(rows) == len(want_rows)
+    for task, form, ours, paper, *px in rows:
         info = TASKS[task]
-        assert float(ours) == pytest.approx(1000 * info.tolerance_m)
+        tol = info.tolerance(None if form == "-" else form)
+        assert float(ours) == pytest.approx(1000 * tol)
         assert float(paper) == pytest.approx(1000 * info.paper_tolerance_m)
-        want = [tol / frame.metres_per_px(w) for w in (0.2, 1.0)
-                for tol in (info.tolerance_m, info.paper_tolerance_m)]
-        assert [float(x) for x in px] == pytest.approx([want[0], want[1], want[2], want[3]],
-                                                       abs=0.05)
+        want = [t / frame.metres_per_px(w) for w in (0.2, 1.0)
+                for t in (tol, info.paper_tolerance_m)]
+        assert [float(x) for x in px] == pytest.approx(want, abs=0.05)
+        if form in ("paper", "-"):  # issue 16: the zoom resolves every paper tolerance
+            assert want[0] >= 2.0, (task, form)

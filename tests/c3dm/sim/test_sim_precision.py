@@ -153,3 +153,47 @@ def test_yaw_conventions_and_bounds():
     assert t.space.low[4:6] == (0.0, 0.0) and t.space.high[4:6] == (0.0, 0.0)
     with pytest.raises(ValueError, match="valid distractor sets: seen, unseen, mix, none"):
         make_task("hang-cup", distractors="many")
+
+
+# paper forms (docs/tasks.md): (stage, gripper axis, offset inside the paper tolerance, one
+# clearly outside), cheap cases of the measured table; the strict form fails the inside one
+PAPER_CASES = {
+    "kitting-part": ("pick", "y", 0.015, 0.03),  # the paper's 2 cm; strict fails at 8 mm
+    "hang-cup": ("pick", "y", 0.008, 0.015),  # 1 cm; strict fails at 8 mm
+    "two-part-assembly": ("place", "y", 0.004, 0.008),  # 5 mm; strict fails at 4 mm
+}
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("task", TASKS)
+def test_paper_form_oracle_and_its_tolerance(task, backend):
+    from c3dm.sim.check import offset_action
+
+    stage, axis, inside, outside = PAPER_CASES[task]
+    env = make_env(task, backend=backend, views=(), form="paper", n_distractors=(1, 2))
+    try:
+        default = {"kitting-part": "seen"}.get(task, "none")  # the paper's task table
+        assert env.task.options == {"distractors": default, "form": "paper"}
+        seed = 7
+        assert _run(env, seed)["success"]
+        for d, ok in ((inside, True), (-inside, True), (outside, False)):
+            env.reset(seed=seed)
+            info = env.step(offset_action(env.oracle_action(), stage, axis, d))[4]
+            assert info["success"] == ok, (d, info)
+    finally:
+        env.close()
+
+
+def test_offset_action_moves_along_the_gripper_axes_and_forms_are_checked():
+    from c3dm.episodes import make_episodes
+    from c3dm.sim.check import offset_action
+
+    a = np.zeros(12)
+    a[3] = math.pi / 2  # top-down, yaw 90 degrees: closing axis = world -x
+    np.testing.assert_allclose(offset_action(a, "pick", "y", 0.01)[:3], (-0.01, 0.0, 0.0),
+                               atol=1e-12)
+    np.testing.assert_allclose(offset_action(a, "place", "z", 0.01)[6:9], (0.0, 0.0, 0.01))
+    with pytest.raises(ValueError, match="valid forms: strict, paper"):
+        make_episodes("hang-cup", form="loose")
+    with pytest.raises(ValueError, match="valid forms"):
+        make_episodes("place-red-in-green", form="paper")
