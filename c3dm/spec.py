@@ -37,6 +37,12 @@ results were recorded, at the default that computes what was computed before it 
 null, not applicable), is left out of every key, so recorded runs, caches and imported rows
 keep their keys; the same rule as a method setting's ``keyless_default``.
 
+``task_form`` (``strict`` | ``paper``; tasks with forms, :attr:`c3dm.vocab.TaskInfo.forms`) is
+the task's geometry, so the demonstrations' key depends on it; its default ``strict`` and the
+null of other tasks are left out of every key (:data:`KEYLESS_FIELDS`), so keys recorded
+before it are still valid. Left out, ``distractors`` is the form's default set (paper form: the
+paper's table).
+
 ``eval_split``: ``test`` (the held-out episodes every reported figure uses) or ``validation``
 (a disjoint range of episodes: choose settings there, never on ``test``); see
 :class:`c3dm.vocab.SeedSplits`.
@@ -51,7 +57,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from c3dm.methods import Method, method, method_fields, methods
-from c3dm.vocab import BACKENDS, DEPTH_NOISE, DISTRACTOR_SETS, OBSERVATIONS, TASKS
+from c3dm.vocab import BACKENDS, DEPTH_NOISE, DISTRACTOR_SETS, FORMS, OBSERVATIONS, TASKS
 
 SPEC_VERSION = 2  # part of every key: bump when a stage's output changes meaning
 
@@ -66,16 +72,16 @@ PROFILES: dict[str, dict[str, Any]] = {
 }
 COMMON_DEFAULTS: dict[str, Any] = {
     "backend": "pybullet", "observation": "rgb", "distractors": "seen", "timesteps": 10,
-    "seed": 0, "eval_split": "test", "eval_depth_noise": "none",
+    "seed": 0, "eval_split": "test", "eval_depth_noise": "none", "task_form": FORMS[0],
 }
 SIM_FIELDS = ("backend", "eval_backend", "observation", "eval_depth_noise")
 DEPTH_FIELDS = ("eval_depth_noise",)  # apply only when observation is depth
 # fields added after results were recorded -> the default that computes what was computed
 # before: at it (or null) a key leaves the field out (module docstring)
-KEYLESS_FIELDS: dict[str, Any] = {"eval_depth_noise": "none"}
+KEYLESS_FIELDS: dict[str, Any] = {"eval_depth_noise": "none", "task_form": FORMS[0]}
 DISTRACTOR_FIELDS = ("distractors", "eval_distractors")
 
-DEMO_FIELDS = ("task", "backend", "demos", "seed", "distractors", "image_size")
+DEMO_FIELDS = ("task", "backend", "demos", "seed", "distractors", "image_size", "task_form")
 MODEL_FIELDS = DEMO_FIELDS + ("observation", "method", "epochs", "batch_size", "lr", "policy")
 STAGE_FIELDS = {"demos": DEMO_FIELDS, "model": MODEL_FIELDS, "eval": None}  # None: all fields
 
@@ -102,6 +108,7 @@ class RunSpec(BaseModel):
     eval_backend: Literal[BACKENDS] | None = None  # type: ignore[valid-type]
     observation: Literal[OBSERVATIONS] | None = None  # type: ignore[valid-type]
     distractors: Literal[DISTRACTOR_SETS] | None = None  # type: ignore[valid-type]
+    task_form: Literal[FORMS] | None = None  # type: ignore[valid-type]
     eval_distractors: Literal[DISTRACTOR_SETS] | None = None  # type: ignore[valid-type]
     eval_depth_noise: Literal[DEPTH_NOISE] | None = Field(  # type: ignore[valid-type]
         None, description="depth-sensor noise on the evaluation's observations (depth "
@@ -213,6 +220,8 @@ def _keep(task: str, m: Method, settings: dict, observation: str | None = None) 
         out -= set(DEPTH_FIELDS)
     if not info.distractors:
         out -= set(DISTRACTOR_FIELDS)
+    if not info.forms:
+        out.discard("task_form")
     out -= method_fields() - m.reads
     out -= m.inapplicable(settings)
     return out
@@ -283,6 +292,8 @@ def resolve(data: dict | RunSpec) -> dict:
         else:
             value = getattr(spec, name)
             out[name] = profile.get(name, COMMON_DEFAULTS.get(name)) if value is None else value
+    if out["task_form"] is not None and spec.distractors is None:
+        out["distractors"] = TASKS[spec.task].form(out["task_form"]).distractors
     if "eval_backend" in keep and out["eval_backend"] is None:
         out["eval_backend"] = out["backend"]
     if "eval_distractors" in keep and out["eval_distractors"] is None:
@@ -296,12 +307,26 @@ def resolve(data: dict | RunSpec) -> dict:
 def recorded_value(resolved: dict, name: str) -> Any:
     """A resolved spec's value of ``name``, also for one resolved before that field existed
     (:data:`KEYLESS_FIELDS`): the default where it applies (``eval_depth_noise``: depth
-    observations), else null, as :func:`resolve` would have filled it."""
+    observations; ``task_form``: tasks with forms), else null, as :func:`resolve` would have
+    filled it."""
     if name in resolved or name not in KEYLESS_FIELDS:
         return resolved.get(name)
     if name in DEPTH_FIELDS and resolved.get("observation") != "depth":
         return None
+    if name == "task_form" and not TASKS[resolved["task"]].forms:
+        return None
     return KEYLESS_FIELDS[name]
+
+
+def as_resolved_now(resolved: dict) -> dict:
+    """A resolved spec as :func:`resolve` would fill it today: every field added after it was
+    recorded (:data:`KEYLESS_FIELDS`) at :func:`recorded_value`, and every method setting
+    added later (``keyless_default``, e.g. ``precision``) at its default, so rows recorded
+    before a field existed compare equal to rows recorded after (reports' cells)."""
+    out = {**{k: recorded_value(resolved, k) for k in KEYLESS_FIELDS}, **resolved}
+    if isinstance(out.get("policy"), dict) and out.get("method") in methods():
+        out["policy"] = {**method(out["method"]).settings.keyless_defaults(), **out["policy"]}
+    return out
 
 
 def canonical_json(obj: dict) -> str:
@@ -331,7 +356,7 @@ def stage_keys(resolved: dict) -> dict[str, str]:
     """``{"demos", "model", "eval"}`` -> content key of exactly the fields each depends on."""
     out = {}
     for stage, fields in STAGE_FIELDS.items():
-        part = resolved if fields is None else {f: resolved[f] for f in fields}
+        part = resolved if fields is None else {f: resolved.get(f) for f in fields}
         out[stage] = _hash(stage, part)
     return out
 

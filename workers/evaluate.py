@@ -55,7 +55,7 @@ def make_env(r: dict):
 
     env = make_episodes(r["task"], backend=r["eval_backend"], observation=r["observation"],
                         image_size=r["image_size"], distractors=r["eval_distractors"],
-                        depth_noise=r.get("eval_depth_noise"))
+                        depth_noise=r.get("eval_depth_noise"), form=r.get("task_form"))
     if env.task.primitive == "pick_place":
         env.max_steps = 1
     return env

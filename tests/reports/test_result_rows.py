@@ -118,3 +118,21 @@ def test_rows_recorded_before_eval_depth_noise_read_as_it_would_have_resolved():
     rgb = resolve({"task": "kitting-part"})
     rgb_old = {k: v for k, v in rgb.items() if k != "eval_depth_noise"}
     assert spec_get(rgb_old, "eval_depth_noise") is None and cell_spec(rgb_old) == cell_spec(rgb)
+
+
+def test_rows_recorded_before_a_keyless_setting_or_form_share_cells_with_later_rows():
+    """``policy.precision`` (and ``zoom_space``) and ``task_form`` came after rows were
+    recorded: a row without them reads as their default and lands in the same cell."""
+    from c3dm.spec import resolve
+    from reports.rows import cell_spec, spec_get
+
+    new = resolve({"task": "kitting-part", "method": "c3dm"})
+    old = {**{k: v for k, v in new.items() if k != "task_form"},
+           "policy": {k: v for k, v in new["policy"].items()
+                      if k not in ("precision", "zoom_space", "feature_size")}}
+    assert cell_spec(old) == cell_spec(new)
+    assert spec_get(old, "policy.precision") == "fp32" and spec_get(old, "task_form") == "strict"
+    bf16 = {**new, "policy": {**new["policy"], "precision": "bf16"}}
+    assert cell_spec(bf16) != cell_spec(new)
+    prg = resolve({"task": "place-red-in-green"})
+    assert spec_get({k: v for k, v in prg.items() if k != "task_form"}, "task_form") is None
