@@ -34,6 +34,7 @@ VARIANTS = {
     # the convolutions in bfloat16 (issue 14's named option), against the fp32 rows above
     "c3dm-bf16": ("c3dm", {"policy": {"precision": "bf16"}}),
     "diffusion-policy-bf16": ("diffusion-policy", {"policy": {"precision": "bf16"}}),
+    "c3dm-features": ("c3dm", {"policy": {"zoom_space": "features"}}),
 }
 QUICK = ("c3dm", "c3dm-drift", "diffusion-policy")
 FULL = ("c3dm", "c3dm-drift", "c3dm-mask", "diffusion-policy", "conv-mlp", "ibc")
