@@ -1,0 +1,53 @@
+"""The ladder's table from its rows: one line per include of sweep.json (in its order), per
+task the median validation success over the seeds and each seed's figure.
+
+    .venv/bin/python docs/results/2026-12-16-ladder/table.py [rows.jsonl]   # prints markdown
+
+A run belongs to the include whose resolved spec (``c3dm.spec.resolve``) it has, seed aside
+(fields added since it was recorded read at their defaults: ``as_resolved_now``).
+"""
+
+import json
+import statistics
+import sys
+from pathlib import Path
+
+from c3dm.spec import as_resolved_now, resolve
+
+here = Path(__file__).parent
+rows_path = Path(sys.argv[1]) if len(sys.argv) > 1 else here / "rows.jsonl"
+sweep = json.loads((here / "sweep.json").read_text())
+runs = [r for r in map(json.loads, rows_path.read_text().splitlines()) if r.get("kind") == "run"]
+LABELS = {"t_min": "t floor", "t_power": "t = u^p", "chain_input": "chain",
+          "yaw_circle": "yaw (cos, sin)", "yaw_noise": "yaw_noise", "noise_draws": "noise_draws",
+          "t_small": "t_small", "jitter0": "jitter0"}
+
+
+def matches(run: dict, include: dict) -> bool:
+    want = resolve({**sweep["base"], **include, "seed": run["spec"]["seed"]})
+    return as_resolved_now(run["spec"]) == as_resolved_now(want)
+
+
+def label(policy: dict) -> str:
+    return ", ".join(f"{LABELS.get(k, k)} {v}" for k, v in policy.items()
+                     if k not in ("preset", "t_small_max"))
+
+
+tasks = list(dict.fromkeys(i["task"] for i in sweep["include"]))
+steps = list(dict.fromkeys(label(i["policy"]) for i in sweep["include"]))
+print("| # | settings (on top of the library defaults; `preset: null`) | "
+      + " | ".join(f"{t}: median (seeds)" for t in tasks) + " |")
+print("|---|---|" + "---|" * len(tasks))
+for n, step in enumerate(steps, 1):
+    cells = []
+    for task in tasks:
+        inc = next((i for i in sweep["include"] if i["task"] == task
+                    and label(i["policy"]) == step), None)
+        got = sorted(((r["spec"]["seed"], r["metrics"]["success_rate"]) for r in runs
+                      if inc and matches(r, inc)))
+        if not got:
+            cells.append("-")
+            continue
+        med = statistics.median(v for _, v in got)
+        cells.append(f"{100 * med:.0f} ({' / '.join(f'{100 * v:.0f}' for _, v in got)})")
+    print(f"| {n} | {step} | " + " | ".join(cells) + " |")
