@@ -29,12 +29,9 @@ for (method, task), by in sorted(cells.items()):
     chosen = min(e for e, m in med.items() if m == best)
     complete = all(len(by.get(e, {})) == 3 for e in budgets)
 
-    def cell(e):
-        if e not in by:
-            return "-"
-        seeds = " / ".join(f"{100 * by[e][s]:.0f}" for s in sorted(by[e]))
-        return f"{100 * med[e]:.0f} ({seeds})"
-
+    cells = []
+    for e in budgets:
+        seeds = " / ".join(f"{100 * by[e][s]:.0f}" for s in sorted(by.get(e, {})))
+        cells.append(f"{100 * med[e]:.0f} ({seeds})" if e in by else "-")
     mark = "" if complete else " (incomplete)"
-    print(f"| {method} | {task} | " + " | ".join(cell(e) for e in budgets)
-          + f" | **{chosen}**{mark} |")
+    print(f"| {method} | {task} | " + " | ".join(cells) + f" | **{chosen}**{mark} |")

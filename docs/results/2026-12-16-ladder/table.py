@@ -43,8 +43,8 @@ for n, step in enumerate(steps, 1):
     for task in tasks:
         inc = next((i for i in sweep["include"] if i["task"] == task
                     and label(i["policy"]) == step), None)
-        got = sorted(((r["spec"]["seed"], r["metrics"]["success_rate"]) for r in runs
-                      if inc and matches(r, inc)))
+        got = sorted((r["spec"]["seed"], r["metrics"]["success_rate"]) for r in runs
+                      if inc and matches(r, inc))
         if not got:
             cells.append("-")
             continue
