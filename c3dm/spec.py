@@ -336,6 +336,8 @@ def canonical_json(obj: dict) -> str:
 def _hash(kind: str, obj: dict) -> str:
     fields = {k: v for k, v in obj.items()
               if k not in KEYLESS_FIELDS or (v is not None and v != KEYLESS_FIELDS[k])}
+    if obj.get("task") in TASKS and TASKS[obj["task"]].version != 1:
+        fields["task_version"] = TASKS[obj["task"]].version
     if kind != "demos":
         m = method(obj["method"])
         fields["method_version"] = m.version

@@ -86,7 +86,10 @@ class TaskInfo:
     ``docs/tasks.md``), ``paper_tolerance_m``: the paper's figure for the task (its task
     table), None where there is none; ``forms``: the task's forms (:class:`TaskForm`, the
     first the default; empty: one form, ``tolerance_m`` its tolerance), chosen by the run
-    field ``task_form``.
+    field ``task_form``; ``version``: bumped when what the task's episodes mean changes (its
+    labels or geometry), so every key of its runs changes and no cached demonstration, model
+    or result of the old task is reused (:func:`c3dm.spec.run_key`: left out of the keys at 1,
+    so keys recorded before the field stay valid).
     """
 
     name: str
@@ -102,6 +105,7 @@ class TaskInfo:
     paper_tolerance_m: float | None = None
     forms: tuple[TaskForm, ...] = ()
     splits: SeedSplits = field(default_factory=SeedSplits)
+    version: int = 1
 
     @property
     def simulated(self) -> bool:
@@ -131,7 +135,8 @@ TASKS: dict[str, TaskInfo] = {t.name: t for t in (
     TaskInfo("sweeping-piles", "sweeping-piles", f"{_SIM}.sweeping_piles:SweepingPiles"),
     TaskInfo("kitting-part", "kitting-part", f"{_SIM}.kitting_part:KittingPart",
              distractors=DISTRACTOR_SETS, paper_tolerance_m=0.02,
-             forms=(TaskForm("strict", 0.003), TaskForm("paper", 0.015))),
+             forms=(TaskForm("strict", 0.003), TaskForm("paper", 0.015)),
+             version=2),  # 2: the pick yaw labelled over 2 pi, so the place yaw is the kit's
     TaskInfo("hang-cup", "hang-cup", f"{_SIM}.hang_cup:HangCup", distractors=DISTRACTOR_SETS,
              paper_tolerance_m=0.01,
              forms=(TaskForm("strict", 0.004), TaskForm("paper", 0.01, "none"))),
@@ -222,3 +227,4 @@ class Metrics(BaseModel):
     wall_seconds: float
     demos_reused: bool | None = None  # None in rows written before these were recorded
     fresh_after: float | None = None  # a forced run: no stage built before this was reused
+    task_version: int = 1  # TaskInfo.version the run was computed at (1 before it was recorded)

@@ -199,6 +199,7 @@ def _evaluate_into(tmp: Path, r: dict, keys: dict, cache: Cache, log: RunLog) ->
     log.event(event="stage", stage="eval", status="done")
     metrics = {
         **result, "method_version": method(r["method"]).version,
+        "task_version": task_info(r["task"]).version,
         "train_seconds": train_info["seconds"], "train_images_per_s": train_info["images_per_s"],
         "train_steps": train_info["steps"], "final_loss": train_info["loss_last"],
         "demos_used": len(demos), "demos_reused": demos_reused, "model_reused": model_reused,

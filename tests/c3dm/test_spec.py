@@ -1,3 +1,4 @@
+import dataclasses
 import subprocess
 import sys
 
@@ -225,14 +226,29 @@ DEPTH_KEYS_BEFORE_NOISE = [
 
 
 def _at_versions(monkeypatch, versions: dict) -> None:
-    """Pin methods to the versions a key was recorded at (a later bump changes keys anyway)."""
+    """Pin methods to the versions a key was recorded at (a later bump changes keys anyway),
+    and every task to version 1 (all of these keys were recorded before any task's bump)."""
     import dataclasses
 
     import c3dm.methods as methods
+    from c3dm.vocab import TASKS
 
     for name, version in versions.items():
         monkeypatch.setitem(methods._REGISTRY, name,
                             dataclasses.replace(methods.method(name), version=version))
+    for name, info in list(TASKS.items()):
+        monkeypatch.setitem(TASKS, name, dataclasses.replace(info, version=1))
+
+
+def test_a_task_version_bump_changes_every_key_of_that_task_only(monkeypatch):
+    """kitting-part is at version 2 (its pick yaw relabelled over 2 pi): every stage key of a
+    kitting run differs from version 1's, other tasks' keys do not move."""
+    kit, prg = resolve({"task": "kitting-part"}), resolve({"task": "place-red-in-green"})
+    now = {"kit": (run_key(kit), stage_keys(kit)), "prg": (run_key(prg), stage_keys(prg))}
+    _at_versions(monkeypatch, {})
+    assert now["prg"] == (run_key(prg), stage_keys(prg))
+    assert now["kit"][0] != run_key(kit)
+    assert all(now["kit"][1][k] != stage_keys(kit)[k] for k in ("demos", "model", "eval"))
 
 
 @pytest.mark.parametrize(("spec", "versions", "key", "stages"), DEPTH_KEYS_BEFORE_NOISE)
@@ -265,8 +281,11 @@ def test_recorded_result_rows_keep_their_keys_with_the_depth_noise_field(monkeyp
     assert len(rows) >= 20
     for row in rows:
         _at_versions(monkeypatch, {row["spec"]["method"]: row["method_version"]})
+        task = TASKS[row["spec"]["task"]]
+        monkeypatch.setitem(TASKS, task.name, dataclasses.replace(
+            task, version=row["metrics"].get("task_version", 1)))
         r = resolve(row["spec"])
-        assert "eval_depth_noise" not in row["spec"] and r["eval_depth_noise"] is None
+        assert row["spec"].get("eval_depth_noise") is None and r["eval_depth_noise"] is None
         assert run_key(r) == row["run_key"] and stage_keys(r) == row["stage_keys"]
 
 
@@ -280,7 +299,7 @@ def test_a_depth_noise_axis_collapses_for_rgb_runs():
     assert stage_keys(depth[0])["model"] == stage_keys(depth[1])["model"]
 
 
-def test_task_form_applies_to_the_tasks_with_forms_and_keeps_the_recorded_keys():
+def test_task_form_applies_to_the_tasks_with_forms_and_keeps_the_recorded_keys(monkeypatch):
     """``task_form`` came after these rows: its default (``strict``; null for a task without
     forms) leaves every key as recorded; the paper form is new demonstrations; a task without
     forms refuses it; left out, ``distractors`` follows the form (the paper's table)."""
@@ -292,6 +311,7 @@ def test_task_form_applies_to_the_tasks_with_forms_and_keeps_the_recorded_keys()
     assert FORM_TASKS == ("kitting-part", "hang-cup", "two-part-assembly")
     path = Path(__file__).resolve().parents[2] / "docs/results/2026-12-16-baselines-study"
     rows = [json.loads(line) for line in (path / "rows.jsonl").read_text().splitlines()]
+    _at_versions(monkeypatch, {})  # recorded at kitting-part's version 1
     for task in ("kitting-part", "place-red-in-green"):
         row = next(r for r in rows if r["spec"]["task"] == task)
         resolved = resolve(row["spec"])

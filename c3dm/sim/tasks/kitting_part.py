@@ -5,10 +5,18 @@ a pin, a kingpin bolt, a bushing, a washer; all the same colour, told apart by o
 (walls around a recess matching the base's outline, 4 mm clearance, fixed) and distractors.
 
 Action (gripper tool-point poses, ``c3dm.sim.gripper`` frame): pick = top-down grasp across the
-slotted boss (rx = ry = 0, jaw closing along the base's y), pick yaw labelled in [-pi/2, pi/2)
-with period pi (the gripper is symmetric under pi); place = the pose that puts the base at the
-kit's pose, yaw in [-pi, pi) with period 2pi (with the pick yaw it fixes the part's rotation,
-and the base fits its kit one way only). z in [0, 0.1] m.
+slotted boss (rx = ry = 0, jaw closing along the base's y), pick yaw = the base's own yaw in
+[-pi, pi), period 2pi; place = the pose that puts the base at the kit's pose, which is then the
+kit's yaw in [-pi, pi), period 2pi (the base fits its kit one way only). z in [0, 0.1] m.
+
+Why the pick yaw is labelled over 2pi although the jaw is symmetric under pi (task version 2):
+with the pick yaw labelled modulo pi (version 1), the place yaw was the kit's yaw plus 0 or pi
+depending on which half-turn the base lay in, which neither the place chain's window (the
+kit) nor the pick pose it is conditioned on (its yaw modulo pi) shows: a C3DM run with the
+yaw settings on the paper form learned the pick (median 0.5 cm, 1 deg) and not the place
+(yaw errors spread over 7-177 deg, 1 success in 50; docs/tasks.md). Labelled over 2pi, the
+pick chain reads the base's orientation where it sees the base, and the place yaw is the
+kit's, which its window shows.
 
 Success (paper: 2 cm): the base, released, lies seated in the recess (origin below 3 mm, tilt
 under 5 degrees) with position within 2 cm and yaw within 15 degrees of the kit's.
@@ -46,7 +54,7 @@ class KittingPart(GripperTask):
     @property
     def space(self) -> ActionSpace:
         no = ((0.0, 0.0), (0.0, 0.0))
-        return pose_space(self.workspace, (0.0, 0.1), (-PI / 2, PI / 2), no, no, (-PI, PI))
+        return pose_space(self.workspace, (0.0, 0.1), (-PI, PI), no, no, (-PI, PI))
 
     def __init__(self, distractors: str | None = None,
                  n_distractors: tuple[int, int] | None = None, form: str | None = None):
@@ -83,10 +91,10 @@ class KittingPart(GripperTask):
         base = sim.pose("base")
         kit_pos, kit_q = self.scene.body("kit").pos, np.asarray(self.scene.body("kit").quat)
         grasp = world_point(base, self.boss.grasp)
-        yaw = yaw_of(base[1])
-        pick_yaw = wrap_angle(yaw, PI)  # closing along the base's y (either way round)
-        # the same gripper-in-base yaw with the base at the kit's pose
-        place_yaw = wrap_angle(yaw_of(kit_q) + pick_yaw - yaw, 2 * PI)
+        pick_yaw = wrap_angle(yaw_of(base[1]), 2 * PI)  # closing along the base's y
+        # the gripper-in-base yaw is 0, so with the base at the kit's pose the gripper has the
+        # kit's yaw
+        place_yaw = wrap_angle(yaw_of(kit_q), 2 * PI)
         place = world_point((np.asarray(kit_pos), kit_q), self.boss.grasp)
         place[2] += RELEASE_GAP
         return np.array([*grasp, pick_yaw, 0.0, 0.0, *place, place_yaw, 0.0, 0.0])

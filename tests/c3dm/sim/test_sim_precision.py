@@ -145,8 +145,10 @@ def test_yaw_conventions_and_bounds():
 
     pi = math.pi
     k, h, t = (make_task(n) for n in TASKS)
-    assert (k.space.low[3], k.space.high[3], k.space.periodic[3]) == (-pi / 2, pi / 2, True)
-    assert (k.space.low[9], k.space.high[9]) == (-pi, pi)  # the kit fits one way only
+    # kitting (task version 2): the pick yaw is the base's own, over 2 pi, so the place yaw
+    # is the kit's (which fits one way only)
+    assert (k.space.low[3], k.space.high[3], k.space.periodic[3]) == (-pi, pi, True)
+    assert (k.space.low[9], k.space.high[9]) == (-pi, pi)
     assert (h.space.low[3], h.space.high[3]) == (-pi, pi)  # the cup is not symmetric
     assert h.space.low[5] == h.space.high[5] == pi / 2  # horizontal grasp
     assert h.space.low[10] < 0 < h.space.high[11]  # tilted place
