@@ -6,8 +6,8 @@ success after it, and a fingerprint of each observation (per-channel means of th
 image and height map, plus SHA-1 digests of their bytes for the strict check).
 
 Record (from the code whose results are the reference; the fixture came from main at
-c4d16c8, its kitting-part entries re-recorded at that task's version 2) and compare the current code against it (all recorded seeds; ``--strict`` also wants
-identical image bytes)::
+c4d16c8, its kitting-part entries re-recorded at that task's version 2) and compare the current
+code against it (all recorded seeds; ``--strict`` also wants identical image bytes)::
 
     cd tests/c3dm/sim
     MUJOCO_GL=egl python oracle_trace.py record fixtures/oracle_traces.json
