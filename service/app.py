@@ -28,6 +28,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from urllib.parse import parse_qs, unquote, urlsplit
 
+from service import wire
 from service.dispatch import Dispatcher
 from service.errors import ApiError, storage_error
 from service.events import depth, finite
@@ -324,20 +325,36 @@ class Handler(BaseHTTPRequestHandler):
             self.connection.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
     def log_message(self, format, *args):  # noqa: A002 - http.server's signature
-        log.debug("%s %s", self.address_string(), format % args)
+        if log.isEnabledFor(logging.DEBUG):
+            log.debug("%s %s", self.address_string(), format % args)
 
     def parse_request(self):
-        """http.server's, less HTTP/0.9 (a two-word request line is answered 400 at once,
-        with a status line, instead of waiting for headers that never come)."""
-        line = str(self.raw_requestline, "iso-8859-1").rstrip("\r\n")
-        words = line.split()
-        if len(words) == 2:
-            self.requestline, self.command, self.path = line, words[0], words[1]
-            self.request_version = "HTTP/1.0"
-            self.close_connection = True
-            self.send_error(400, "HTTP/0.9 is not supported: send HTTP/1.0 or HTTP/1.1")
+        """The request line and headers, read by :mod:`service.wire` (http.server's own
+        parse_request reads headers with the ``email`` package: half the CPU of a small
+        request). HTTP/0.9 is answered 400 at once, with a status line. False when an error
+        was answered (or the line was blank: the connection closes, as http.server's)."""
+        self.command, self.request_version = None, self.default_request_version
+        self.close_connection = True
+        self.requestline = line = str(self.raw_requestline, "iso-8859-1").rstrip("\r\n")
+        if not line.split():
             return False
-        return super().parse_request()
+        try:
+            self.command, self.path, self.request_version, keep_alive = \
+                wire.parse_request_line(line)
+            self.close_connection = not keep_alive
+            self.headers = wire.read_headers(self.rfile)
+        except wire.WireError as exc:
+            self.send_error(exc.status, exc.message, exc.explain)
+            return False
+        connection = self.headers.get("Connection", "").lower()
+        if connection == "close":
+            self.close_connection = True
+        elif connection == "keep-alive":
+            self.close_connection = False
+        if self.headers.get("Expect", "").lower() == "100-continue" and \
+                self.request_version >= "HTTP/1.1":
+            return self.handle_expect_100()
+        return True
 
     def do_GET(self):
         self._serve()
@@ -515,26 +532,28 @@ class Handler(BaseHTTPRequestHandler):
         return b""
 
     def _send(self, resp: Response) -> None:
+        """The status line, headers and body in one write (two small writes meet Nagle and
+        the client's delayed ACK: ~40 ms a response on keep-alive connections)."""
         payload = b"" if resp.file is not None else resp.payload()
         length = resp.span[1] if resp.file is not None else len(payload)
+        self.log_request(resp.status)
+        ctype = resp.content_type
+        if ctype.startswith(("text/", "application/json")) and "charset" not in ctype:
+            ctype += "; charset=utf-8"
+        phrase = self.responses[resp.status][0] if resp.status in self.responses else ""
+        head = [f"{self.protocol_version} {resp.status} {phrase}",
+                f"Server: {self.version_string()}", f"Date: {wire.http_date()}",
+                f"Content-Type: {ctype}", f"Content-Length: {length}",
+                "X-Content-Type-Options: nosniff"]
+        for k, v in resp.headers.items():
+            head.append(f"{k}: {v}")
+            if k.lower() == "connection" and v.lower() in ("close", "keep-alive"):
+                self.close_connection = v.lower() == "close"  # as http.server's send_header
+        if self.close_connection and "Connection" not in resp.headers:
+            head.append("Connection: close")
+        data = ("\r\n".join(head) + "\r\n\r\n").encode("latin-1", "strict")
         try:
-            self.send_response(resp.status)
-            ctype = resp.content_type
-            if ctype.startswith(("text/", "application/json")) and "charset" not in ctype:
-                ctype += "; charset=utf-8"
-            self.send_header("Content-Type", ctype)
-            self.send_header("Content-Length", str(length))
-            self.send_header("X-Content-Type-Options", "nosniff")
-            for k, v in resp.headers.items():
-                self.send_header(k, v)
-            if self.close_connection and "Connection" not in resp.headers:
-                self.send_header("Connection", "close")
-            # headers and body in one write: two small writes meet Nagle and the client's
-            # delayed ACK and cost ~40 ms a response on keep-alive connections
-            self._headers_buffer.append(b"\r\n")
-            if self.command != "HEAD":
-                self._headers_buffer.append(payload)
-            self.flush_headers()
+            self.wfile.write(data + payload if self.command != "HEAD" else data)
             if resp.file is not None and self.command != "HEAD" and length:
                 self.connection.sendfile(resp.file, resp.span[0], length)
         except (BrokenPipeError, ConnectionResetError, TimeoutError):
