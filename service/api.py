@@ -372,13 +372,12 @@ def post_events(req):
     events, details = check_batch(req.json(), MAX_EVENTS)
     if details:
         raise ApiError(422, "invalid_events", "some events are invalid", details)
-    with req.app.store.tx() as c:
-        row = c.execute("SELECT status FROM runs WHERE id = ?", (run_id,)).fetchone()
+    with req.app.store.tx() as c:  # the run's status, progress and last attempt: one read
+        row = c.execute("SELECT status, progress, (SELECT max(id) FROM attempts WHERE run_id "
+                        "= runs.id) FROM runs WHERE id = ?", (run_id,)).fetchone()
         if row["status"] != "running":
             raise ApiError(409, "run_not_running", f"run {run_id} is {row['status']}",
                            [{"path": "id", "message": "events are taken for running runs"}])
-        attempt = c.execute("SELECT max(id) FROM attempts WHERE run_id = ?",
-                            (run_id,)).fetchone()[0]
-        ingest(c, run_id, attempt, events, checked=True)
+        ingest(c, run_id, row[2], events, checked=True, progress=row["progress"])
     req.app.dispatcher.heard(run_id)
     return _resp(202, {"accepted": len(events)})

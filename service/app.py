@@ -130,7 +130,10 @@ class Request:
         except ValueError as exc:
             raise ApiError(400, "invalid_json", "the body is not valid JSON",
                            [{"path": "(body)", "message": str(exc)[:200]}]) from None
-        if depth(value, MAX_DEPTH) > MAX_DEPTH:
+        # (no deeper than its count of brackets, those in strings too: a small body skips
+        # the walk)
+        brackets = text.count("[") + text.count("{")
+        if brackets > MAX_DEPTH and depth(value, MAX_DEPTH) > MAX_DEPTH:
             raise ApiError(400, "invalid_json", f"the body nests deeper than {MAX_DEPTH} "
                            "levels", [{"path": "(body)", "message": "too deep"}])
         if "\\ud" in text.lower():  # an escaped surrogate: only pairs make text
@@ -416,7 +419,7 @@ class Handler(BaseHTTPRequestHandler):
                 else self._discard_body()
             try:
                 query = parse_qs(split.query, keep_blank_values=True, max_num_fields=50,
-                                 strict_parsing=False, errors="strict")
+                                 strict_parsing=False, errors="strict") if split.query else {}
             except (ValueError, UnicodeDecodeError):
                 raise ApiError(400, "invalid_query", "the query string cannot be parsed",
                                [{"path": "(query)", "message": "too many fields or not UTF-8"}]

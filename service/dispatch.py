@@ -85,18 +85,24 @@ def progress_of(ev: dict, old: dict | None) -> dict:
     return prog
 
 
+_READ = object()
+
+
 def ingest(c, run_id: str, attempt_id: int | None, events: list[dict],
-           checked: bool = False) -> None:
+           checked: bool = False, progress: str | None | object = _READ) -> None:
     """Store events and the run's progress (inside the caller's transaction). Events are
     cleaned first (:func:`service.events.clean`): nothing non-finite is stored; ``checked``
     events (a POST's, which :func:`service.events.check_batch` passed) are not checked
-    twice. Heartbeats only prove the worker alive; they are not stored."""
+    twice. Heartbeats only prove the worker alive; they are not stored. ``progress``: the
+    run's stored progress column when the caller read it in this transaction already."""
     events = [e for e in (events if checked else (clean(ev) for ev in events))
               if e is not None and e.get("event") != "heartbeat"]
     if not events:
         return
-    row = c.execute("SELECT progress FROM runs WHERE id = ?", (run_id,)).fetchone()
-    prog = loads(row[0]) if row and row[0] else None
+    if progress is _READ:
+        row = c.execute("SELECT progress FROM runs WHERE id = ?", (run_id,)).fetchone()
+        progress = row[0] if row else None
+    prog = loads(progress) if progress else None
     prog = prog if isinstance(prog, dict) else None
     rows = []
     now = time.time()

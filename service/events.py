@@ -150,7 +150,7 @@ def check_event(ev: Any, path: str) -> list[dict[str, str]]:
     # (epoch past epochs is not refused: the schema cannot say it; the fraction is clamped)
     out += [{"path": f"{path}.{p}", "message": "a finite number"}
             for p in nonfinite_paths({k: v for k, v in ev.items() if k not in FIELDS})]
-    if depth(ev) > MAX_DEPTH:
+    if any(isinstance(v, dict | list) for v in ev.values()) and depth(ev) > MAX_DEPTH:
         out.append({"path": path, "message": f"nested more than {MAX_DEPTH} levels"})
     return out
 

@@ -159,10 +159,24 @@ ROUTES: tuple[Route, ...] = (
 ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
 
+def _by_first_segment() -> dict[str, tuple[Route, ...]]:
+    """The routes a path can match, keyed by its first segment ("" for ``/``), in table
+    order: a request tries a handful of routes, not all of them."""
+    assert not any(r.parts and r.parts[0].startswith("{") for r in ROUTES), \
+        "a route starting with a parameter would need every bucket"
+    out: dict[str, list[Route]] = {}
+    for route in ROUTES:
+        out.setdefault(route.parts[0] if route.parts else "", []).append(route)
+    return {k: tuple(v) for k, v in out.items()}
+
+
+BY_FIRST_SEGMENT = _by_first_segment()
+
+
 def find(method: str, segments: list[str]) -> tuple[Route | None, dict, list[str]]:
     """The route for a request, its path parameters, and the methods the path allows."""
     allowed: list[str] = []
-    for route in ROUTES:
+    for route in BY_FIRST_SEGMENT.get(segments[0] if segments else "", ()):
         params = route.match(segments)
         if params is None:
             continue
