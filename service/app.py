@@ -333,9 +333,10 @@ class Handler(BaseHTTPRequestHandler):
 
     def parse_request(self):
         """The request line and headers, read by :mod:`service.wire` (http.server's own
-        parse_request reads headers with the ``email`` package: half the CPU of a small
-        request). HTTP/0.9 is answered 400 at once, with a status line. False when an error
-        was answered (or the line was blank: the connection closes, as http.server's)."""
+        parse_request reads headers with the ``email`` package: ~56 us of a one-event
+        POST's ~345 us, against ~20 us here). HTTP/0.9 is answered 400 at once, with a
+        status line. False when an error was answered (or the line was blank: the
+        connection closes, as http.server's)."""
         self.command, self.request_version = None, self.default_request_version
         self.close_connection = True
         self.requestline = line = str(self.raw_requestline, "iso-8859-1").rstrip("\r\n")

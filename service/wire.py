@@ -2,14 +2,13 @@
 the response head. A leaf module (stdlib only).
 
 ``http.server`` parses headers with the ``email`` package (``http.client.parse_headers``: a
-feed parser built for MIME messages, ~40 % of the coordinator's CPU on a one-event
-``POST /runs/{id}/events``); :func:`read_headers` reads the same block with the same limits
-(at most :data:`MAX_HEADERS` lines, its blank line included, of at most :data:`MAX_LINE`
-bytes, else 431) into a small
-case-insensitive :class:`Headers`. Where the two differ, this one is the stricter: a line that
-is not ``name: value`` (no colon, a space in or before the name, a folded continuation line,
-a bare CR or a NUL) is a 400, where the feed parser silently ended the headers there and read
-the rest as body.
+feed parser built for MIME messages: ~56 us of the ~345 us of handler CPU a one-event
+``POST /runs/{id}/events`` cost, ~20 us here); :func:`read_headers` reads the same block with
+the same limits (at most :data:`MAX_HEADERS` lines, its blank line included, of at most
+:data:`MAX_LINE` bytes, else 431) into a small case-insensitive :class:`Headers`. Where the two
+differ, this one is the stricter: a line that is not ``name: value`` (no colon, a space in or
+before the name, a folded continuation line, a bare CR or a NUL) is a 400, where the feed
+parser silently ended the headers there and read the rest as body.
 """
 
 from __future__ import annotations
