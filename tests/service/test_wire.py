@@ -14,6 +14,7 @@ import socket
 import time
 
 import pytest
+from svc_helpers import TINY, call
 
 J = "Content-Type: application/json\r\n"
 EVENT = json.dumps({"events": [{"event": "progress", "stage": "train", "epoch": 1,
@@ -79,19 +80,24 @@ def error_of(body: bytes) -> dict:
     return err["error"]
 
 
-@pytest.fixture
-def srv(app_server):
-    """A coordinator without workers and one run marked running (as a remote executor's)."""
-    from svc_helpers import TINY, call
+@pytest.fixture(scope="module")
+def srv(tmp_path_factory):
+    """A coordinator without workers (one for the module: closing one costs 0.5 s) and one
+    run marked running, as a remote executor's."""
+    from service.app import App, Config
 
-    app = app_server()
+    app = App(Config(port=0, data_dir=tmp_path_factory.mktemp("wire"), workers=0,
+                     body_timeout_s=0.3))
+    host, port = app.start()
+    app.base = f"http://{host}:{port}"
     _, _, sweep = call(app.base, "POST", "/sweeps", {"name": "w", "base": TINY, "seeds": [0]})
     run_id = call(app.base, "GET", f"/sweeps/{sweep['id']}/runs")[2]["items"][0]["id"]
     with app.store.tx() as c:
         c.execute("UPDATE runs SET status = 'running', started_at = ? WHERE id = ?",
                   (time.time(), run_id))
     app.events = f"/runs/{run_id}/events"
-    return app
+    yield app
+    app.close()
 
 
 def test_keep_alive_many_requests_on_one_connection(srv):
@@ -220,8 +226,6 @@ CASES = [
 @pytest.mark.parametrize("name,data,status,detail,closes", CASES, ids=[c[0] for c in CASES])
 def test_wire_cases(srv, name, data, status, detail, closes):
     c = Conn(srv.base, timeout=5)
-    if name == "body shorter than its length":
-        srv.config.body_timeout_s = 0.3
     got, headers, body = c.send(data.replace(b"{events}", srv.events.encode())).answer()
     if got == 100:
         assert name == "Expect: 100-continue"
