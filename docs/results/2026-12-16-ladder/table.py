@@ -1,5 +1,7 @@
 """The ladder's table from its rows: one line per include of sweep.json (in its order), per
-task the median validation success over the seeds and each seed's figure.
+task the median validation success over the seeds, each seed's figure, and the median over
+the seeds of each run's mean pick yaw error (place-red-in-green's suction does not need the
+yaw, so its success does not show whether the yaw is learned; chance there is 22.5 deg).
 
     .venv/bin/python docs/results/2026-12-16-ladder/table.py [rows.jsonl]   # prints markdown
 
@@ -36,18 +38,20 @@ def label(policy: dict) -> str:
 tasks = list(dict.fromkeys(i["task"] for i in sweep["include"]))
 steps = list(dict.fromkeys(label(i["policy"]) for i in sweep["include"]))
 print("| # | settings (on top of the library defaults; `preset: null`) | "
-      + " | ".join(f"{t}: median (seeds)" for t in tasks) + " |")
+      + " | ".join(f"{t}: success, median (seeds); pick yaw error" for t in tasks) + " |")
 print("|---|---|" + "---|" * len(tasks))
 for n, step in enumerate(steps, 1):
     cells = []
     for task in tasks:
         inc = next((i for i in sweep["include"] if i["task"] == task
                     and label(i["policy"]) == step), None)
-        got = sorted((r["spec"]["seed"], r["metrics"]["success_rate"]) for r in runs
-                      if inc and matches(r, inc))
-        if not got:
+        mine = sorted((r for r in runs if inc and matches(r, inc)),
+                      key=lambda r: r["spec"]["seed"])
+        if not mine:
             cells.append("-")
             continue
-        med = statistics.median(v for _, v in got)
-        cells.append(f"{100 * med:.0f} ({' / '.join(f'{100 * v:.0f}' for _, v in got)})")
+        got = [r["metrics"]["success_rate"] for r in mine]
+        yaw = statistics.median(r["metrics"]["pick_rot_err_deg"] for r in mine)
+        cells.append(f"{100 * statistics.median(got):.0f} "
+                     f"({' / '.join(f'{100 * v:.0f}' for v in got)}); {yaw:.0f} deg")
     print(f"| {n} | {step} | " + " | ".join(cells) + " |")
