@@ -268,8 +268,9 @@ def test_eval_depth_noise_at_its_default_keeps_the_keys_of_earlier_depth_runs(
 
 
 def test_recorded_result_rows_keep_their_keys_with_the_depth_noise_field(monkeypatch):
-    """Every run row committed under docs/results (RGB runs on simulated tasks, recorded
-    before ``eval_depth_noise``): null there, and their run and stage keys unchanged."""
+    """Every run row committed under docs/results (most recorded before ``eval_depth_noise``):
+    its default there (null for RGB, ``none`` for depth), and their run and stage keys
+    unchanged."""
     import json
     from pathlib import Path
 
@@ -285,7 +286,8 @@ def test_recorded_result_rows_keep_their_keys_with_the_depth_noise_field(monkeyp
         monkeypatch.setitem(TASKS, task.name, dataclasses.replace(
             task, version=row["metrics"].get("task_version", 1)))
         r = resolve(row["spec"])
-        assert row["spec"].get("eval_depth_noise") is None and r["eval_depth_noise"] is None
+        noise = "none" if row["spec"]["observation"] == "depth" else None  # its default
+        assert row["spec"].get("eval_depth_noise", noise) == noise == r["eval_depth_noise"]
         assert run_key(r) == row["run_key"] and stage_keys(r) == row["stage_keys"]
 
 
