@@ -22,7 +22,8 @@ from c3dm.methods import Method, method, methods
 
 TINY = {"encoder_width": 8, "hidden": 32, "embed": 32}
 STEPS, BATCH, TIMESTEPS = 3, 4, 3
-TOLERANCE = 1e-4  # absolute, on losses and normalised actions: float noise across CPUs
+TOLERANCE = 1e-4  # on losses and normalised actions, times max(1, |stored|): float noise
+# across CPUs (Transporter's losses near 19 move by 2e-4 between two x86 machines)
 
 
 def cases(m: Method) -> dict[str, dict]:
@@ -85,9 +86,10 @@ def differences(stored: dict, now: dict, tol: float = TOLERANCE) -> list[str]:
         if len(flat_a) != len(flat_b):
             out.append(f"{key}: {len(flat_a)} numbers stored, {len(flat_b)} now")
             continue
-        worst = max((abs(x - y) for x, y in zip(flat_a, flat_b, strict=True)), default=0.0)
+        worst = max((abs(x - y) / max(1.0, abs(x)) for x, y in zip(flat_a, flat_b,
+                                                                  strict=True)), default=0.0)
         if worst > tol:
-            out.append(f"{key}: moved by up to {worst:.3g} (tolerance {tol})")
+            out.append(f"{key}: moved by up to {worst:.3g} (tolerance {tol}, relative above 1)")
     return out
 
 

@@ -52,8 +52,9 @@ class PolicySettings(BaseModel):
     embed: int = Field(256, ge=8, le=4096, description="image embedding size")
     rotate_aug: bool = Field(True, description="rotation augmentation of image and action")
     supersample: int = Field(2, ge=1, le=8, description="samples per output pixel, per axis")
-    yaw_circle: bool = Field(False, description="every network sees a periodic yaw as "
-                             "(cos, sin)")
+    yaw_circle: bool = Field(True, description="every network sees a periodic yaw as "
+                             "(cos, sin); false: as its normalised angle (before version 4 "
+                             "of C3DM and version 2 of the baselines, the default)")
     precision: Literal["fp32", "bf16"] = Field(
         "fp32", description="the image networks' convolutions: fp32, or bfloat16 by autocast "
         "(about 1.5x faster training on CPUs with AMX / AVX-512 BF16); the rest stays fp32",

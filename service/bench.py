@@ -38,7 +38,7 @@ SWEEP_RUNS = 10_000  # runs in the posted sweep
 FILLER_RUNS = 1000  # runs in each sweep that fills the store past it
 EVENT_BATCH = 10  # events a request in the batched ingestion measurement
 TINY = {"task": "synthetic", "epochs": 3, "demos": 4, "batch_size": 8, "eval_episodes": 1,
-        "image_size": 32, "encoder_width": 8, "policy": {"preset": None}}
+        "image_size": 32, "encoder_width": 8, "policy": {"noise_draws": 1}}
 
 
 def _pct(values: list[float], q: float) -> float:

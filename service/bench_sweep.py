@@ -36,7 +36,7 @@ from pathlib import Path
 from service.bench import _Server
 
 SMALL = {"task": "synthetic", "demos": 4, "batch_size": 8, "eval_episodes": 2,
-         "image_size": 32, "encoder_width": 8, "policy": {"preset": None}}
+         "image_size": 32, "encoder_width": 8, "policy": {"noise_draws": 1}}
 
 
 def _med_ms(xs: list[float]) -> float | None:

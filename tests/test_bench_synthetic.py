@@ -27,7 +27,7 @@ def test_bench_synthetic_runs_runspecs_through_the_worker(tmp_path):
     assert 0 <= row["success"] <= 1 and out["meta"]["eval_images"] == 3
     # each (method, seed) is a run folder like the coordinator's, on the task's seed splits
     spec = json.loads((tmp_path / "c3dm-s0" / "spec.json").read_text())
-    assert spec["task"] == "synthetic" and spec["policy"]["preset"] == "yaw"
+    assert spec["task"] == "synthetic" and spec["policy"]["preset"] is None
     assert spec["epochs"] == 2 and spec["eval_episodes"] == 3
     seeds = [json.loads(x)["seed"] for x in (tmp_path / "c3dm-s0" / "episodes.jsonl")
              .read_text().splitlines()]

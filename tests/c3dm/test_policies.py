@@ -105,7 +105,7 @@ def test_fddp_with_oracle_denoiser_converges_to_target(drift, circle, yaw_noise,
 
 def test_window_frame_is_what_the_denoiser_sees(demos):
     """Zoom re-expresses the noisy pose's x, y in the window; noise stays global."""
-    policy = _make("c3dm", {}, demos)
+    policy = _make("c3dm", {"yaw_circle": False}, demos)  # a 6-number pose
     seen = {}
     orig = policy.denoiser.forward
 
@@ -155,7 +155,8 @@ def test_periodic_yaw_as_a_point_on_the_circle(demos):
     ends[0, 3], ends[1, 3] = -0.999, 0.999
     lat = policy.pose_latent(ends)
     assert float((lat[0] - lat[1]).abs().max()) < 0.01
-    assert _make("diffusion-policy", {}, demos).action_dim == 12  # off by default
+    assert _make("diffusion-policy", {}, demos).action_dim == 14  # on by default
+    assert _make("diffusion-policy", {"yaw_circle": False}, demos).action_dim == 12
     from c3dm.frames import ActionSpace
 
     mixed = ActionSpace(demos.space.low, demos.space.high,
@@ -186,7 +187,7 @@ def test_yaw_noise_scales_the_noise_of_the_yaw_only(circle, demos):
     """``yaw_noise`` K: the periodic (yaw) latent dimensions are noised with K sigma(t), the
     others with sigma(t), and the training target is still the unit noise."""
     policy = _make("c3dm", {"yaw_noise": 3.0, "yaw_circle": circle, "t_min": 0.5,
-                            "t_power": 1.0, "rotate_aug": False}, demos)
+                            "t_power": 1.0, "t_small": 0.0, "rotate_aug": False}, demos)
     yaw = [3, 4] if circle else [3]
     expected = torch.ones(policy.pose_dim)
     expected[yaw] = 3.0

@@ -4,10 +4,12 @@ import sys
 
 import pytest
 
+from c3dm.methods import method, methods
 from c3dm.spec import (
     FIELDS,
     MODEL_FIELDS,
     SpecError,
+    as_resolved_now,
     drop_inapplicable,
     policy_settings,
     resolve,
@@ -36,7 +38,7 @@ from c3dm.vocab import TASKS
     ({"task": "sweeping-piles", "distractors": "unseen"}, "distractors", "does not apply"),
     ({"policy": {"yaw_noise": -1}}, "policy.yaw_noise", "greater than 0, got -1"),
     ({"policy": {"yaw_nosie": 3}}, "policy.yaw_nosie", "unknown setting of method 'c3dm'"),
-    ({"policy": {"preset": "fast"}}, "policy.preset", "valid: yaw"),
+    ({"policy": {"preset": "fast"}}, "policy.preset", "valid: (none)"),
     ({"policy": {"t_small": 0.5, "t_small_max": 0.01}}, "policy", "t_small_max=0.01"),
     ({"policy": "yaw"}, "policy", "valid dictionary"),
     ({"method": "conv-mlp", "policy": {"drift": True}}, "policy.drift", "unknown setting"),
@@ -144,20 +146,18 @@ def test_spec_module_is_torch_free_and_knows_every_task():
 
 
 def test_the_policy_block_lists_every_setting_and_feeds_the_keys():
-    """Every setting of the method is in the resolved spec; a preset a task brings is named
-    and expanded; run fields and ``policy.*`` are one setting; changing a setting changes the
-    model and run keys, never the demonstrations'."""
+    """Every setting of the method is in the resolved spec; one C3DM for every task (version
+    4: no task brings a preset); run fields and ``policy.*`` are one setting; changing a
+    setting changes the model and run keys, never the demonstrations'."""
     from c3dm.methods import method
 
     sim = resolve({"task": "place-red-in-green"})
     assert set(sim["policy"]) == {"preset", *method("c3dm").settings.model_fields}
-    assert sim["policy"]["preset"] is None and sim["policy"]["yaw_noise"] == 1.0
+    assert sim["policy"]["preset"] is None and sim["policy"]["yaw_noise"] == 3.0
     syn = resolve({"task": "synthetic"})
-    assert syn["policy"]["preset"] == "yaw" and syn["policy"]["yaw_noise"] == 3.0
-    assert policy_settings(syn)["noise_draws"] == 8 and "preset" not in policy_settings(syn)
-    no_preset = resolve({"task": "synthetic", "policy": {"preset": None}})
-    assert no_preset["policy"]["yaw_noise"] == 1.0 and run_key(no_preset) != run_key(syn)
-    # the preset's values give way to explicit ones, top-level or in the block
+    assert syn["policy"] == sim["policy"] and policy_settings(syn)["noise_draws"] == 8
+    assert "preset" not in policy_settings(syn)
+    assert all(not m.task_presets for m in methods().values())
     assert resolve({"task": "synthetic", "policy": {"yaw_noise": 2.0}})["policy"][
         "yaw_noise"] == 2.0
     via_field = resolve({"constrain": "mask"})
@@ -195,7 +195,7 @@ def test_a_method_version_bump_changes_that_methods_keys_only(monkeypatch):
     assert after[0]["model"] != before[0]["model"] and after[2] != before[2]
 
 
-def test_a_setting_added_later_keeps_the_keys_of_results_recorded_before_it():
+def test_a_setting_added_later_keeps_the_keys_of_results_recorded_before_it(monkeypatch):
     """``precision`` came after these runs; at its default ("fp32", what they computed) the
     keys leave it out, so the recorded run's keys are still its keys; bf16 is a new model."""
     import json
@@ -204,25 +204,43 @@ def test_a_setting_added_later_keeps_the_keys_of_results_recorded_before_it():
     run = Path(__file__).resolve().parents[2] / "docs/experiments/2026-12-16-one-pipeline/runs"
     spec = json.loads((run / "c3dm-s0" / "spec.json").read_text())
     recorded = json.loads((run / "c3dm-s0" / "metrics.json").read_text())["cache_keys"]
-    resolved = resolve(spec)
+    _at_versions(monkeypatch, {"c3dm": 3})
+    resolved = _resolve_recorded(spec)
     assert resolved["policy"]["precision"] == "fp32"
     assert stage_keys(resolved) == recorded
-    bf16 = resolve({**spec, "policy": {**spec["policy"], "precision": "bf16"}})
+    bf16 = _resolve_recorded({**spec, "policy": {**spec["policy"], "precision": "bf16"}})
     assert stage_keys(bf16)["demos"] == recorded["demos"]
     assert stage_keys(bf16)["model"] != recorded["model"]
 
 
+# C3DM's version-3 defaults that version 4 changed (its golden case "v3")
+C3DM_V3_DEFAULTS = method("c3dm").golden_variants["v3"]
+
 # Keys of depth runs computed at commit e5e276a, before ``eval_depth_noise`` existed (C3DM at
 # method version 3, Diffusion Policy at 1): its default ("none") must not change them.
 DEPTH_KEYS_BEFORE_NOISE = [
-    ({"task": "kitting-part", "method": "c3dm", "observation": "depth", "demos": 5},
+    ({"task": "kitting-part", "method": "c3dm", "observation": "depth", "demos": 5,
+      "policy": C3DM_V3_DEFAULTS},
      {"c3dm": 3}, "c12b8a47d213c348",
      {"demos": "bad77189dc5ffaf0", "model": "bea963bbb20ffcfc", "eval": "010bdd00c96cb881"}),
     ({"task": "hang-cup", "method": "diffusion-policy", "observation": "depth",
-      "backend": "mujoco", "eval_backend": "pybullet", "demos": 5},
+      "backend": "mujoco", "eval_backend": "pybullet", "demos": 5,
+      "policy": {"yaw_circle": False}},
      {"diffusion-policy": 1}, "e59adb308c061554",
      {"demos": "5865f05732660653", "model": "c380c0c07720ce80", "eval": "874afd4a12399060"}),
 ]
+
+
+def _resolve_recorded(spec: dict) -> dict:
+    """:func:`resolve` for a recorded spec; one naming a preset since retired (C3DM's and the
+    baselines' "yaw", their defaults from version 4 / 2 on) is filled by
+    :func:`as_resolved_now`, the way imported rows are read."""
+    from c3dm.methods import method
+
+    preset = (spec.get("policy") or {}).get("preset")
+    if preset is not None and preset not in method(spec["method"]).presets:
+        return as_resolved_now(spec)
+    return resolve(spec)
 
 
 def _at_versions(monkeypatch, versions: dict) -> None:
@@ -285,7 +303,7 @@ def test_recorded_result_rows_keep_their_keys_with_the_depth_noise_field(monkeyp
         task = TASKS[row["spec"]["task"]]
         monkeypatch.setitem(TASKS, task.name, dataclasses.replace(
             task, version=row["metrics"].get("task_version", 1)))
-        r = resolve(row["spec"])
+        r = _resolve_recorded(row["spec"])
         noise = "none" if row["spec"]["observation"] == "depth" else None  # its default
         assert row["spec"].get("eval_depth_noise", noise) == noise == r["eval_depth_noise"]
         assert run_key(r) == row["run_key"] and stage_keys(r) == row["stage_keys"]
@@ -313,10 +331,11 @@ def test_task_form_applies_to_the_tasks_with_forms_and_keeps_the_recorded_keys(m
     assert FORM_TASKS == ("kitting-part", "hang-cup", "two-part-assembly")
     path = Path(__file__).resolve().parents[2] / "docs/results/2026-12-16-baselines-study"
     rows = [json.loads(line) for line in (path / "rows.jsonl").read_text().splitlines()]
-    _at_versions(monkeypatch, {})  # recorded at kitting-part's version 1
     for task in ("kitting-part", "place-red-in-green"):
-        row = next(r for r in rows if r["spec"]["task"] == task)
-        resolved = resolve(row["spec"])
+        row = next(r for r in rows if r.get("kind") == "run" and r["spec"]["task"] == task)
+        # recorded at kitting-part's version 1 and the method's version then
+        _at_versions(monkeypatch, {row["spec"]["method"]: row["method_version"]})
+        resolved = _resolve_recorded(row["spec"])
         assert resolved["task_form"] == ("strict" if task in FORM_TASKS else None)
         assert run_key(resolved) == row["run_key"] and stage_keys(resolved) == row["stage_keys"]
     strict = resolve({"task": "hang-cup"})

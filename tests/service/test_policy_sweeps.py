@@ -29,13 +29,14 @@ def test_a_policy_axis_retrains_and_a_timesteps_axis_does_not(server):
     keys = {(r["spec"]["policy"]["noise_draws"], r["metrics"]["cache_keys"]["model"])
             for r in runs}
     assert len(keys) == 2
-    # the run folder's spec.json lists every setting of the method, the preset applied
+    # the run folder's spec.json lists every setting of the method and the preset (none)
     spec = coord.get(f"/runs/{runs[0]['id']}/artifacts/spec.json")
     spec = json.loads(spec) if isinstance(spec, bytes) else spec
     from c3dm.methods import method
 
     assert set(spec["policy"]) == {"preset", *method("c3dm").settings.model_fields}
-    assert spec["policy"]["preset"] == "yaw"  # the synthetic task's preset, expanded
+    assert spec["policy"]["preset"] is None  # no task brings one since C3DM version 4
+    assert spec["policy"]["yaw_noise"] == 3.0 and spec["policy"]["t_small"] == 0.75
 
 
 def test_bad_policy_settings_are_refused_naming_the_field(server):

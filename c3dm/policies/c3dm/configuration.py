@@ -20,7 +20,7 @@ class C3DMSettings(PolicySettings):
     schedule: Literal["linear", "cos2"] = "linear"
     zoom_ratio: float = Field(0.2, gt=0, le=1, description="the last window's half-side")
     mask_floor: float = Field(0.2, gt=0, le=1, description="the mask's smallest half-side")
-    jitter0: float = Field(0.1, ge=0, le=10, description="window jitter at t = 0, in "
+    jitter0: float = Field(0.2, ge=0, le=10, description="window jitter at t = 0, in "
                            "half-windows")
     jitter1: float = Field(0.5, ge=0, le=10, description="jitter's growth per unit of t")
     jitter_max: float = Field(0.9, ge=0, lt=1, description="the jitter's cap (the fixation "
@@ -28,16 +28,16 @@ class C3DMSettings(PolicySettings):
     t_power: float = Field(0.5, gt=0, le=10, description="training times t_min + (1 - t_min)"
                            " u^t_power")
     t_min: float = Field(0.05, ge=0, lt=1)
-    t_small: float = Field(0.0, ge=0, le=1, description="share of training times drawn from "
+    t_small: float = Field(0.75, ge=0, le=1, description="share of training times drawn from "
                            "U(t_min, t_small_max)")
-    t_small_max: float = Field(0.3, gt=0, le=1)
+    t_small_max: float = Field(0.2, gt=0, le=1)
     noisy_samples: int = Field(1, ge=1, le=256, description="copies of each image per batch "
                                "(K in the paper)")
-    noise_draws: int = Field(1, ge=1, le=256, description="noisy poses per encoded view")
+    noise_draws: int = Field(8, ge=1, le=256, description="noisy poses per encoded view")
     time_embed: int = Field(64, ge=2, le=1024)
     chain_input: Literal["onehot", "planes"] = Field("planes", description="where the chain "
                                                      "id enters (planes: the encoder too)")
-    yaw_noise: float = Field(1.0, gt=0, le=100, description="the yaw's noise in units of "
+    yaw_noise: float = Field(3.0, gt=0, le=100, description="the yaw's noise in units of "
                              "sigma(t)")
     yaw_weight: float = Field(1.0, gt=0, le=100, description="weight of the yaw's eps error")
     zoom_space: Literal["pixels", "features"] = Field(
@@ -63,24 +63,20 @@ class C3DMSettings(PolicySettings):
         return self
 
 
-# The synthetic task's settings against the yaw's copy trap, chosen on its validation images
-# (docs/method.md; docs/experiments/2026-12-16-yaw-noise).
-YAW_PRESET = {"yaw_circle": True, "yaw_noise": 3.0, "noise_draws": 8, "t_small": 0.75,
-              "t_small_max": 0.2, "jitter0": 0.2}
-
 METHOD = register(Method(
-    name="c3dm", display="C3DM", version=3, settings=C3DMSettings,
+    name="c3dm", display="C3DM", version=4, settings=C3DMSettings,
     modeling="c3dm.policies.c3dm.modeling:C3DMPolicy",
     run_fields={f: f for f in ("constrain", "drift", "noisy_samples", "zoom_ratio", "schedule",
                                "encoder_width")},
     eval_fields=("timesteps",),
-    presets={"yaw": YAW_PRESET},
-    task_presets={"synthetic": "yaw"},
     inapplicable=lambda s: {"zoom_ratio"} if s.get("constrain") == "mask" else set(),
     # the paper's table: K = 1 noisy sample per image for zoom, 10 for the mask
     defaults=lambda s: {"noisy_samples": 10} if s.get("constrain") == "mask" else {},
     label=lambda s: "C3DM-Mask" if s.get("constrain") == "mask" else "C3DM",
     golden_variants={"mask": {"constrain": "mask"}, "drift": {"drift": True},
                      "onehot": {"chain_input": "onehot"},
-                     "feature-zoom": {"zoom_space": "features", "feature_size": 64}},
+                     "feature-zoom": {"zoom_space": "features", "feature_size": 64},
+                     # version 3's defaults: one noise draw, the yaw as an angle
+                     "v3": {"yaw_circle": False, "yaw_noise": 1.0, "noise_draws": 1,
+                            "t_small": 0.0, "t_small_max": 0.3, "jitter0": 0.1}},
 ))

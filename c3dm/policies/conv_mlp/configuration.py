@@ -10,8 +10,6 @@ class ConvMLPSettings(PolicySettings):
 
 
 METHOD = register(Method(
-    name="conv-mlp", display="Conv-MLP", version=1, settings=ConvMLPSettings,
+    name="conv-mlp", display="Conv-MLP", version=2, settings=ConvMLPSettings,
     modeling="c3dm.policies.conv_mlp.modeling:ConvMLPPolicy",
-    presets={"yaw": {"yaw_circle": True}},
-    task_presets={"synthetic": "yaw"},
 ))

@@ -18,12 +18,10 @@ class DiffusionPolicySettings(PolicySettings):
 
 
 METHOD = register(Method(
-    name="diffusion-policy", display="Diffusion Policy", version=1,
+    name="diffusion-policy", display="Diffusion Policy", version=2,
     settings=DiffusionPolicySettings,
     modeling="c3dm.policies.diffusion_policy.modeling:DiffusionPolicy",
     run_fields={f: f for f in ("noisy_samples", "schedule", "encoder_width")},
     eval_fields=("timesteps",),
-    presets={"yaw": {"yaw_circle": True}},
-    task_presets={"synthetic": "yaw"},
-    golden_variants={"yaw-circle": {"yaw_circle": True}},
+    golden_variants={"yaw-angle": {"yaw_circle": False}},
 ))

@@ -18,9 +18,7 @@ class IBCSettings(PolicySettings):
 
 
 METHOD = register(Method(
-    name="ibc", display="IBC", version=1, settings=IBCSettings,
+    name="ibc", display="IBC", version=2, settings=IBCSettings,
     modeling="c3dm.policies.ibc.modeling:IBCPolicy",
-    presets={"yaw": {"yaw_circle": True}},
-    task_presets={"synthetic": "yaw"},
     golden_variants={"small": {"negatives": 16, "samples": 64}},
 ))

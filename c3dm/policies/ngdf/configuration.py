@@ -28,9 +28,7 @@ class NGDFSettings(PolicySettings):
 
 
 METHOD = register(Method(
-    name="ngdf", display="NGDF", version=1, settings=NGDFSettings,
+    name="ngdf", display="NGDF", version=2, settings=NGDFSettings,
     modeling="c3dm.policies.ngdf.modeling:NGDFPolicy",
-    presets={"yaw": {"yaw_circle": True}},
-    task_presets={"synthetic": "yaw"},
     golden_variants={"small": {"queries": 8, "starts": 4, "iters": 5}},
 ))

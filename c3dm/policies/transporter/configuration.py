@@ -13,6 +13,9 @@ from c3dm.methods import Method, PolicySettings, register
 
 
 class TransporterSettings(PolicySettings):
+    yaw_circle: bool = Field(False, description="unused: Transporter's yaws are discrete "
+                             "rotation bins, never a number a network sees (false keeps its "
+                             "keys)")
     rotations: int = Field(36, ge=1, le=360, description="discrete rotations: the place's "
                            "rotation relative to the pick, and the pick yaw's bins")
     crop: float = Field(0.22, gt=0, le=1, description="side of the place crop around the pick,"
