@@ -73,8 +73,9 @@ def test_a_sweep_of_includes_only_runs_exactly_its_includes():
 @pytest.mark.parametrize(("name", "runs"), [("baselines-study", 15), ("c3dm-ladder", 78),
                                            ("budgets", 48), ("feature-zoom-check", 6),
                                            ("precision-check", 8), ("sim-gap-study", 288),
-                                           ("budgets-baselines", 30), ("sample-efficiency", 17),
-                                           ("timesteps", 30), ("drift", 10),
-                                           ("distractors", 15)])
+                                           ("budgets-baselines", 30),
+                                           ("sample-efficiency-study", 17),
+                                           ("timesteps-study", 30), ("drift-study", 10),
+                                           ("distractors-study", 15)])
 def test_study_sweeps_expand_to_their_planned_runs(name, runs):
     assert len(expand(json.loads((ROOT / f"{name}.json").read_text()))) == runs
