@@ -37,7 +37,7 @@ def label(policy: dict) -> str:
 
 tasks = list(dict.fromkeys(i["task"] for i in sweep["include"]))
 steps = list(dict.fromkeys(label(i["policy"]) for i in sweep["include"]))
-print("| # | settings (on top of the library defaults; `preset: null`) | "
+print("| # | settings (on top of version 3's defaults; `preset: null`) | "
       + " | ".join(f"{t}: success, median (seeds); pick yaw error" for t in tasks) + " |")
 print("|---|---|" + "---|" * len(tasks))
 for n, step in enumerate(steps, 1):
