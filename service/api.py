@@ -273,6 +273,26 @@ def retry_sweep(req):
     return get_sweep(req)
 
 
+def cancel_run(req):
+    """One run cancelled (its worker's process group killed); the rest of its sweep goes on,
+    and the sweep's retry re-queues it."""
+    run = _run_or_404(req)
+    now = time.time()
+    with req.app.store.tx() as c:
+        n = c.execute("UPDATE runs SET status = 'cancelled', finished_at = ?, error = ? WHERE "
+                      "id = ? AND status IN ('queued', 'running')",
+                      (now, dumps({"code": "cancelled", "message": "the run was cancelled"}),
+                       run["id"])).rowcount
+        if n:
+            refresh_sweep(c, run["sweep_id"], now)
+    if not n:
+        raise ApiError(409, "not_cancellable", f"run {run['id']} is {run['status']}; only a "
+                       "queued or running run can be cancelled",
+                       [{"path": "(url)", "message": f"status {run['status']}"}])
+    req.app.dispatcher.wake()  # it kills the run's process group
+    return get_run(req)
+
+
 # -- runs -----------------------------------------------------------------------------------
 def _run_summary(run: dict) -> dict:
     return {"id": run["id"], "sweep_id": run["sweep_id"], "key": run["key"],

@@ -114,8 +114,9 @@ def register(commands, bench) -> None:
     q.add_argument("id")
     common(q)
     q.set_defaults(handler=cmd_status)
-    q = sub.add_parser("cancel", help="cancel a sweep's queued and running runs")
-    q.add_argument("id")
+    q = sub.add_parser("cancel", help="cancel a sweep's queued and running runs, or one run "
+                       "of it (an id run_...)")
+    q.add_argument("id", help="a sweep's id (sw_...) or one run's (run_...)")
     common(q)
     q.set_defaults(handler=cmd_cancel)
 
@@ -364,6 +365,10 @@ def cmd_status(args) -> int:
 
 
 def cmd_cancel(args) -> int:
+    if args.id.startswith("run_"):
+        r = _call(_client(args).post, f"/runs/{args.id}/cancel")
+        print(json.dumps(r) if args.json else f"{r['id']}: {r['status']} (sweep {r['sweep_id']})")
+        return 0
     s = _call(_client(args).post, f"/sweeps/{args.id}/cancel")
     print(json.dumps(s) if args.json else _line(s))
     return 0

@@ -121,6 +121,9 @@ ROUTES: tuple[Route, ...] = (
     Route("GET", "/runs/{id}", api.get_run, "a run: spec, status, attempts, progress, metrics "
           "(an HTML page when the client prefers text/html)",
           responses={200: "Run", **ERR}, html=pages.run_page),
+    Route("POST", "/runs/{id}/cancel", api.cancel_run,
+          "cancel one queued or running run (its process group is killed; the sweep goes on, "
+          "and its retry re-queues the run)", auth=True, responses={200: "Run", **WRITE_ERR}),
     Route("GET", "/runs/{id}/log", api.get_log, "the run's log.txt", produces="text/plain",
           responses={200: "text", 206: "text", 416: "Error", **ERR}),
     Route("GET", "/runs/{id}/events", api.list_events, "the run's progress events",

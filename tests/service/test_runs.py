@@ -224,3 +224,33 @@ def test_a_forced_rerun_recomputes_its_stages_and_replaces_the_cache(server):
     # an unforced sweep reuses the fresh result: linked at submission, nothing runs
     _, _, later = srv.post("/sweeps", _sweep("later"), expect=201)
     assert (later["runs_new"], later["runs_reused"]) == (0, 1)
+
+
+def test_one_run_cancelled_the_sweep_goes_on(server):
+    """``POST /runs/{id}/cancel`` (and ``c3dm sweep cancel run_...``) kills one running run
+    and drops a queued one; the sweep's other runs go on; a finished run cannot be cancelled;
+    the sweep's retry re-queues the cancelled runs."""
+    srv = server(workers=1)
+    _, _, sweep = srv.post("/sweeps", {**_sweep("one-run", epochs=2000), "seeds": [0, 1, 2]},
+                           expect=201)
+    first, second, third = (r["id"] for r in srv.runs(sweep["id"]))
+    attempt = wait_for(lambda: _running_attempt(srv, first), 60, 0.1, "training")
+    s = subprocess.run([sys.executable, "-m", "c3dm_cli", "sweep", "cancel", first,
+                        "--server", srv.base], capture_output=True, text=True, timeout=60)
+    assert s.returncode == 0 and f"{first}: cancelled" in s.stdout, s.stderr
+    wait_for(lambda: not same_process(attempt["pid"], attempt["proc_start"]), 5, 0.05,
+             "the worker to die")
+    queued = srv.post(f"/runs/{third}/cancel", expect=200)[2]
+    assert queued["status"] == "cancelled" and queued["error"]["code"] == "cancelled"
+    nxt = wait_for(lambda: _running_attempt(srv, second), 60, 0.1, "the next run")
+    assert nxt["number"] == 1  # the sweep went on with its remaining run
+    counts = srv.get(f"/sweeps/{sweep['id']}")["counts"]
+    assert (counts["cancelled"], counts["running"]) == (2, 1)
+    again = srv.post(f"/runs/{third}/cancel", expect=409)[2]
+    assert again["error"]["code"] == "not_cancellable" and "cancelled" in again["error"]["message"]
+    srv.post("/runs/run_000000000000/cancel", expect=404)
+    retried = srv.post(f"/sweeps/{sweep['id']}/retry", expect=200)[2]
+    assert retried["counts"]["cancelled"] == 0
+    srv.post(f"/sweeps/{sweep['id']}/cancel", expect=200)
+    wait_for(lambda: not same_process(nxt["pid"], nxt["proc_start"]), 5, 0.05,
+             "the last worker to die")
