@@ -1,0 +1,65 @@
+"""Print a study's cells as a markdown table: mean success over seeds, its 95 % bootstrap
+interval over seeds and episodes (reports.stats, the reports' own), each seed's figure, n.
+
+    .venv/bin/python docs/results/cells.py docs/results/2026-12-18-sample-efficiency/rows.jsonl \
+        --by method,constrain,demos [--metric success_rate] [--also pick_pos_err_cm]
+
+Rows are result-row files (``c3dm results export``); a cell is every finished run that agrees
+on the ``--by`` axes and on everything else but the seed (so a file holding two settings of
+an axis not named in ``--by`` prints them as separate cells, labelled by what differs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+from reports.cli import _rows_from_files
+from reports.rows import cell_spec, is_finished, spec_get
+from reports.stats import aggregate
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("files", nargs="+", help="result-row files (.jsonl)")
+    p.add_argument("--by", required=True, help="comma-separated axes that name a cell")
+    p.add_argument("--metric", default="success_rate")
+    p.add_argument("--also", default="", help="comma-separated metrics to show as means")
+    args = p.parse_args(argv)
+    for f in args.files:
+        if not Path(f).is_file():
+            p.error(f"no such file: {f}")
+    by = [a for a in args.by.split(",") if a]
+    also = [a for a in args.also.split(",") if a]
+    rows = [r for r in _rows_from_files(args.files, set()) if is_finished(r)]
+    cells: dict[tuple, list[dict]] = defaultdict(list)
+    for r in rows:
+        cells[cell_spec(r["spec"])].append(r)
+    keyed = sorted(cells.values(), key=lambda rs: tuple(str(spec_get(rs[0]["spec"], a))
+                                                        for a in by))
+    pct = args.metric.endswith("rate")
+    head = [*by, args.metric, "95 % interval", "seeds", "n", *also]
+    print("| " + " | ".join(head) + " |")
+    print("|" + "---|" * len(head))
+    for rs in keyed:
+        st = aggregate(rs, args.metric)
+        scale = 100 if pct else 1
+        seeds = " / ".join(f"{v * scale:.0f}" if pct else f"{v:.3g}" for v in st.values)
+        ci = f"[{st.ci95[0] * scale:.1f}, {st.ci95[1] * scale:.1f}]" if st.ci95 else "-"
+        extra = []
+        for m in also:
+            vals = [r["metrics"].get(m) for r in rs if r["metrics"].get(m) is not None]
+            extra.append(f"{sum(vals) / len(vals):.3g}" if vals else "-")
+        label = [str(spec_get(rs[0]["spec"], a)) for a in by]
+        print("| " + " | ".join([*label, f"{st.mean * scale:.1f}", ci,
+                                 f"{seeds} (seeds {', '.join(str(s) for s in st.seeds)})",
+                                 f"{st.n_runs} x {st.n_episodes // max(1, st.n_runs)}",
+                                 *extra]) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
