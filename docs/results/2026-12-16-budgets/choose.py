@@ -1,7 +1,11 @@
-"""The budgets study's selection rule, applied to its rows: per (method, task), the epochs with
-the best median validation success over the seeds, the smaller on a tie.
+"""The budgets study's selection rule, applied to result rows: per (method, method version,
+task), the epochs with the best median validation success over the seeds, the smaller on a
+tie. C3DM-Mask is its own method here (``constrain: mask``).
 
-    python docs/results/2026-12-16-budgets/choose.py [rows.jsonl]   # prints a markdown table
+    python docs/results/2026-12-16-budgets/choose.py [rows.jsonl ...]   # a markdown table
+
+Without arguments it reads this folder's rows; ``docs/results/2026-12-18-budgets-baselines``
+uses it on its own rows.
 """
 
 import json
@@ -10,28 +14,34 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
-path = Path(sys.argv[1] if len(sys.argv) > 1 else Path(__file__).with_name("rows.jsonl"))
-cells = defaultdict(dict)  # (method, task) -> epochs -> {seed: success}
-for row in map(json.loads, path.read_text().splitlines()):
-    if row.get("kind") != "run":
-        continue
-    s = row["spec"]
-    assert s["eval_split"] == "validation", row["run_key"]
-    cells[s["method"], s["task"]].setdefault(s["epochs"], {})[s["seed"]] = \
-        row["metrics"]["success_rate"]
+paths = [Path(p) for p in sys.argv[1:]] or [Path(__file__).with_name("rows.jsonl")]
+cells = defaultdict(dict)  # (method, version, task) -> epochs -> {seed: success}
+for path in paths:
+    for row in map(json.loads, path.read_text().splitlines()):
+        if row.get("kind") != "run":
+            continue
+        s = row["spec"]
+        assert s["eval_split"] == "validation", row["run_key"]
+        name = "c3dm-mask" if s.get("constrain") == "mask" else s["method"]
+        cells[name, row["method_version"], s["task"]].setdefault(s["epochs"], {})[s["seed"]] = \
+            row["metrics"]["success_rate"]
 
 budgets = sorted({e for by in cells.values() for e in by})
-print("| method | task | " + " | ".join(f"{e} epochs" for e in budgets) + " | chosen |")
-print("|---|---|" + "---|" * (len(budgets) + 1))
-for (method, task), by in sorted(cells.items()):
+print("| method | version | task | " + " | ".join(f"{e} epochs" for e in budgets)
+      + " | chosen |")
+print("|---|---|---|" + "---|" * (len(budgets) + 1))
+for (method, version, task), by in sorted(cells.items()):
     med = {e: statistics.median(v.values()) for e, v in by.items()}
     best = max(med.values())
     chosen = min(e for e, m in med.items() if m == best)
-    complete = all(len(by.get(e, {})) == 3 for e in budgets)
+    # a budget not run can only change the choice if it is shorter than the chosen one or the
+    # median is below 100 % (a longer one can at best tie, and a tie goes to the smaller)
+    missing = [e for e in budgets if len(by.get(e, {})) < 3 and (e < chosen or best < 1)]
 
-    cells = []
+    row_cells = []
     for e in budgets:
         seeds = " / ".join(f"{100 * by[e][s]:.0f}" for s in sorted(by.get(e, {})))
-        cells.append(f"{100 * med[e]:.0f} ({seeds})" if e in by else "-")
-    mark = "" if complete else " (incomplete)"
-    print(f"| {method} | {task} | " + " | ".join(cells) + f" | **{chosen}**{mark} |")
+        row_cells.append(f"{100 * med[e]:.0f} ({seeds})" if e in by else "-")
+    mark = f" (incomplete: {', '.join(map(str, missing))})" if missing else ""
+    print(f"| {method} | {version} | {task} | " + " | ".join(row_cells)
+          + f" | **{chosen}**{mark} |")
