@@ -38,7 +38,11 @@ def main(argv: list[str] | None = None) -> int:
     cells: dict[tuple, list[dict]] = defaultdict(list)
     for r in rows:
         cells[cell_spec(r["spec"])].append(r)
-    keyed = sorted(cells.values(), key=lambda rs: tuple(str(spec_get(rs[0]["spec"], a))
+    def order(v):  # numbers in numeric order, before anything else
+        return (0, v, "") if isinstance(v, int | float) and not isinstance(v, bool) \
+            else (1, 0, str(v))
+
+    keyed = sorted(cells.values(), key=lambda rs: tuple(order(spec_get(rs[0]["spec"], a))
                                                         for a in by))
     pct = args.metric.endswith("rate")
     head = [*by, args.metric, "95 % interval", "seeds", "n", *also]
