@@ -1,6 +1,11 @@
 """The budgets study's selection rule, applied to result rows: per (method, method version,
-task), the epochs with the best median validation success over the seeds, the smaller on a
+task), the epochs with the best **mean** validation success over the seeds, the smaller on a
 tie. C3DM-Mask is its own method here (``constrain: mask``).
+
+Until 2026-12-18 the rule was the best *median* over 3 seeds. A median ignores one failing
+seed, which is the failure the rule must see: C3DM's 500 epochs on place-red-in-green tied at
+a 100 % median with 1000, but over 5 seeds they give 100 / 86 / 100 / 52 / 100 % against
+100 % x 5 (``docs/results/2026-12-18-c3dm-seed-check``). The mean changes no other choice.
 
     python docs/results/2026-12-16-budgets/choose.py [rows.jsonl ...]   # a markdown table
 
@@ -31,17 +36,18 @@ print("| method | version | task | " + " | ".join(f"{e} epochs" for e in budgets
       + " | chosen |")
 print("|---|---|---|" + "---|" * (len(budgets) + 1))
 for (method, version, task), by in sorted(cells.items()):
-    med = {e: statistics.median(v.values()) for e, v in by.items()}
+    med = {e: statistics.mean(v.values()) for e, v in by.items()}
     best = max(med.values())
     chosen = min(e for e, m in med.items() if m == best)
     # a budget not run can only change the choice if it is shorter than the chosen one or the
-    # median is below 100 % (a longer one can at best tie, and a tie goes to the smaller)
-    missing = [e for e in budgets if len(by.get(e, {})) < 3 and (e < chosen or best < 1)]
+    # mean is below 100 % (a longer one can at best tie, and a tie goes to the smaller)
+    n = max(len(v) for v in by.values())
+    missing = [e for e in budgets if len(by.get(e, {})) < n and (e < chosen or best < 1)]
 
     row_cells = []
     for e in budgets:
         seeds = " / ".join(f"{100 * by[e][s]:.0f}" for s in sorted(by.get(e, {})))
-        row_cells.append(f"{100 * med[e]:.0f} ({seeds})" if e in by else "-")
+        row_cells.append(f"{100 * med[e]:.1f} ({seeds})" if e in by else "-")
     mark = f" (incomplete: {', '.join(map(str, missing))})" if missing else ""
     print(f"| {method} | {version} | {task} | " + " | ".join(row_cells)
           + f" | **{chosen}**{mark} |")
