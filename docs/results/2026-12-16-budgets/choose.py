@@ -28,6 +28,9 @@ for path in paths:
         s = row["spec"]
         assert s["eval_split"] == "validation", row["run_key"]
         name = "c3dm-mask" if s.get("constrain") == "mask" else s["method"]
+        if row["method_version"] >= (4 if s["method"] == "c3dm" else 2) \
+                and s["policy"].get("yaw_circle") is False:
+            name += " (yaw as an angle)"  # not the version's default representation
         cells[name, row["method_version"], s["task"]].setdefault(s["epochs"], {})[s["seed"]] = \
             row["metrics"]["success_rate"]
 
