@@ -246,15 +246,20 @@ def list_sweeps(req):
     return _resp(200, {"items": items, "next_cursor": nxt})
 
 
+def _cancel_runs(c, column: str, ident: str, message: str, now: float) -> int:
+    """Mark the queued and running runs whose ``column`` is ``ident`` cancelled (the
+    dispatcher kills their process groups); the number of runs marked."""
+    return c.execute(f"UPDATE runs SET status = 'cancelled', finished_at = ?, error = ? WHERE "
+                     f"{column} = ? AND status IN ('queued', 'running')",
+                     (now, dumps({"code": "cancelled", "message": message}), ident)).rowcount
+
+
 def cancel_sweep(req):
     sweep = _sweep_or_404(req)
     now = time.time()
     with req.app.store.tx() as c:
         c.execute("UPDATE sweeps SET cancelled = 1 WHERE id = ?", (sweep["id"],))
-        c.execute("UPDATE runs SET status = 'cancelled', finished_at = ?, error = ? WHERE "
-                  "sweep_id = ? AND status IN ('queued', 'running')",
-                  (now, dumps({"code": "cancelled", "message": "the sweep was cancelled"}),
-                   sweep["id"]))
+        _cancel_runs(c, "sweep_id", sweep["id"], "the sweep was cancelled", now)
         refresh_sweep(c, sweep["id"], now)
     req.app.dispatcher.wake()  # it kills the cancelled runs' process groups
     return get_sweep(req)
@@ -279,10 +284,7 @@ def cancel_run(req):
     run = _run_or_404(req)
     now = time.time()
     with req.app.store.tx() as c:
-        n = c.execute("UPDATE runs SET status = 'cancelled', finished_at = ?, error = ? WHERE "
-                      "id = ? AND status IN ('queued', 'running')",
-                      (now, dumps({"code": "cancelled", "message": "the run was cancelled"}),
-                       run["id"])).rowcount
+        n = _cancel_runs(c, "id", run["id"], "the run was cancelled", now)
         if n:
             refresh_sweep(c, run["sweep_id"], now)
     if not n:
