@@ -72,11 +72,11 @@ def test_a_sweep_of_includes_only_runs_exactly_its_includes():
 
 @pytest.mark.parametrize(("name", "runs"), [("baselines-study", 15), ("c3dm-ladder", 78),
                                            ("budgets", 48), ("feature-zoom-check", 6),
-                                           ("precision-check", 8), ("sim-gap-study", 288),
+                                           ("precision-check", 8), ("sim-gap-study", 192),
                                            ("budgets-baselines", 33),
                                            ("sample-efficiency-study", 34),
                                            ("timesteps-study", 30), ("drift-study", 10),
                                            ("distractors-study", 30), ("sweeping-check", 3),
-                                           ("c3dm-seed-check", 10)])
+                                           ("c3dm-seed-check", 10), ("precision-study", 36)])
 def test_study_sweeps_expand_to_their_planned_runs(name, runs):
     assert len(expand(json.loads((ROOT / f"{name}.json").read_text()))) == runs
