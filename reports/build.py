@@ -141,7 +141,7 @@ def write_report(out: str | Path, sweep: dict, rows: Sequence[dict], links=None,
         p.write_text(export(rep, fmt), encoding="utf-8")
         written.append(p)
     figures = plots.report_figures(rep.rows, rep.layout, rep.grid) if rep.rows else []
-    strip = plots.fixation_strips(rep.rows)
+    strip = plots.fixation_strips(rep.rows, lay=rep.layout)
     for name, fig in figures + ([("fixation", strip)] if strip is not None else []):
         written += plots.save(fig, out / name)
     links = links or pages.FileLinks(out)

@@ -210,7 +210,7 @@ def _cell_of(row: dict, axes: Sequence[str]) -> str:
 
 
 def sweep_page(sweep: dict, rows: Sequence[dict], links: Links | None = None,
-               report=None, figures=None, strips: int = 4) -> str:
+               report=None, figures=None, strips: int | None = None) -> str:
     """``GET /sweeps/{id}/report`` for a finished sweep or one still running."""
     from reports import plots
     from reports.build import build_report
@@ -254,7 +254,9 @@ def sweep_page(sweep: dict, rows: Sequence[dict], links: Links | None = None,
     for kind, fig in figures:
         b.append(f'<figure>{plots.svg_text(fig)}<figcaption>{escape(kind)} plot of '
                  f"{escape(rep.layout.metric)}</figcaption></figure>")
-    chosen = _strip_runs(done, rep.layout, strips)
+    chosen = plots.strip_runs(
+        done, rep.layout, strips or plots.STRIP_LIMIT, has_image=lambda r: bool(
+            r.get("fixation_png") or "fixation.png" in r.get("artifacts", ARTIFACTS)))
     if chosen:
         b.append("<h2>Fixation strips</h2>")
         for r in chosen:
@@ -268,21 +270,6 @@ def sweep_page(sweep: dict, rows: Sequence[dict], links: Links | None = None,
     b.append("<h2>Runs</h2>")
     b.append(_runs_table(rows, rep.layout, links))
     return _page(f"Sweep {name}", "\n".join(b), refresh=REFRESH_S if live else None)
-
-
-def _strip_runs(done, lay, limit):
-    """The first finished run of each cell, up to ``limit``."""
-    if lay is None:
-        return []
-    axes = lay.rows + lay.columns + lay.panels
-    seen, out = set(), []
-    for r in done:
-        k = R.axis_value(r["spec"], axes)
-        if k not in seen and (r.get("fixation_png") or "fixation.png" in r.get("artifacts",
-                                                                               ARTIFACTS)):
-            seen.add(k)
-            out.append(r)
-    return out[:limit]
 
 
 def _runs_table(rows, lay, links) -> str:

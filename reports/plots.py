@@ -134,16 +134,37 @@ def bar_plot(rows: Sequence[dict], lay: Layout | None = None, grid: dict | None 
     return fig
 
 
+STRIP_LIMIT = 12
+
+
+def strip_runs(rows: Sequence[dict], lay: Layout | None, limit: int = STRIP_LIMIT,
+               has_image=lambda r: bool(r.get("fixation_png"))) -> list[dict]:
+    """The runs whose fixation strips a report shows: the first finished run with an image of
+    each cell of the layout (rows, columns, panels), so a study over several tasks shows each
+    task's windows; up to ``limit``."""
+    if lay is None:
+        return []
+    axes = lay.rows + lay.columns + lay.panels
+    seen, out = set(), []
+    for r in rows:
+        k = R.axis_value(r["spec"], axes)
+        if k not in seen and r.get("metrics") is not None and has_image(r):
+            seen.add(k)
+            out.append(r)
+    return out[:limit]
+
+
 def fixation_strips(rows: Sequence[dict], run_ids: Sequence[str] | None = None,
-                    limit: int = 4) -> Figure | None:
-    """The ``fixation.png`` of chosen runs (default: the first ``limit`` with one), stacked
-    with their labels; ``None`` when none has an image."""
+                    lay: Layout | None = None) -> Figure | None:
+    """The ``fixation.png`` of the runs ``run_ids`` or else of :func:`strip_runs` (the first
+    run of each cell of ``lay``, default the layout inferred from ``rows``), stacked with
+    their labels; ``None`` when none has an image."""
     from matplotlib.image import imread
 
-    chosen = [r for r in rows if r.get("fixation_png")
-              and (run_ids is None or r["run_id"] in run_ids)]
-    if run_ids is None:
-        chosen = chosen[:limit]
+    if run_ids is not None:
+        chosen = [r for r in rows if r.get("fixation_png") and r["run_id"] in run_ids]
+    else:
+        chosen = strip_runs(rows, lay or layout(rows))
     if not chosen:
         return None
     images = [imread(io.BytesIO(r["fixation_png"]), format="png") for r in chosen]
@@ -156,7 +177,8 @@ def fixation_strips(rows: Sequence[dict], run_ids: Sequence[str] | None = None,
         ax.set_axis_off()
         s = r["spec"]
         model = R.label(["method", "constrain"], [s.get("method"), s.get("constrain")])
-        ax.set_title(f"{r['run_id']}: {model} · {s.get('task')} · seed {s.get('seed')}",
+        where = " ".join(str(s[k]) for k in ("task", "task_form", "observation") if s.get(k))
+        ax.set_title(f"{r['run_id']}: {model} · {where} · seed {s.get('seed')}",
                      fontsize="small")
     return fig
 

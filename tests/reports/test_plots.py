@@ -43,3 +43,18 @@ def test_report_figures_and_strips(demos_rows, drift_rows):
     rows = [{**drift_rows[0], "fixation_png": png}, {**drift_rows[1], "fixation_png": png}]
     fig = plots.fixation_strips(rows, [rows[1]["run_id"]])
     assert len(fig.axes) == 1 and rows[1]["run_id"] in fig.axes[0].get_title()
+
+
+def test_the_report_strips_show_the_first_run_of_each_cell(drift_rows):
+    """A study over several cells gets one fixation strip per cell (the first finished run
+    with an image), not the first few runs, which may all be one cell's seeds."""
+    png = plots.png_bytes(plots.report_figures(drift_rows)[0][1])
+    rows = [{**r, "fixation_png": png} for r in drift_rows]
+    lay = layout(rows, {"rows": ["method", "constrain"], "columns": "drift"})
+    cells = {(r["spec"].get("constrain"), r["spec"].get("drift")) for r in rows}
+    chosen = plots.strip_runs(rows, lay)
+    assert len(chosen) == len(cells) == 4
+    assert {(r["spec"].get("constrain"), r["spec"].get("drift")) for r in chosen} == cells
+    fig = plots.fixation_strips(rows, lay=lay)
+    assert [ax.get_title().split(":")[0] for ax in fig.axes] == [r["run_id"] for r in chosen]
+    assert plots.strip_runs(rows, lay, limit=2) == chosen[:2]
