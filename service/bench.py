@@ -37,6 +37,8 @@ from pathlib import Path
 SWEEP_RUNS = 10_000  # runs in the posted sweep
 FILLER_RUNS = 1000  # runs in each sweep that fills the store past it
 EVENT_BATCH = 10  # events a request in the batched ingestion measurement
+# the smallest run through every stage (the synthetic task, 32 px, one noise draw a view):
+# the benchmarks' and the service tests' runs, where the coordinator is what is measured
 TINY = {"task": "synthetic", "epochs": 3, "demos": 4, "batch_size": 8, "eval_episodes": 1,
         "image_size": 32, "encoder_width": 8, "policy": {"noise_draws": 1}}
 

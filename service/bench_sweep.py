@@ -33,10 +33,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from service.bench import _Server
+from service.bench import TINY, _Server
 
-SMALL = {"task": "synthetic", "demos": 4, "batch_size": 8, "eval_episodes": 2,
-         "image_size": 32, "encoder_width": 8, "policy": {"noise_draws": 1}}
+SMALL = {k: v for k, v in {**TINY, "eval_episodes": 2}.items() if k != "epochs"}
 
 
 def _med_ms(xs: list[float]) -> float | None:

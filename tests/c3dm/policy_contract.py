@@ -5,12 +5,11 @@ the throwaway-method test): build, one loss step backward, action shape and boun
 import numpy as np
 import torch
 
+from c3dm.golden import TINY
 from c3dm.methods import method
 from c3dm.policies import load_policy, make_policy
 from c3dm.policies.base import PolicyOutput
 from c3dm.policies.images import DemoTensors
-
-TINY = {"encoder_width": 8, "hidden": 32, "embed": 32}
 
 
 def contract_cases(name: str) -> list[tuple[str, dict]]:

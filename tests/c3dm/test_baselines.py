@@ -6,10 +6,9 @@ import pytest
 import torch
 
 from c3dm.frames import LAYOUT
+from c3dm.golden import TINY
 from c3dm.policies import make_policy
 from c3dm.synthetic import make_demos
-
-TINY = {"encoder_width": 8, "hidden": 32, "embed": 32}
 
 
 @pytest.fixture(scope="module")

@@ -12,13 +12,13 @@ import sys
 import time
 from pathlib import Path
 
+from service.bench import TINY as BENCH_TINY
 from service.reliability import kill_recorded as kill_recorded_workers  # noqa: F401
 
 # the synthetic task with one noise draw (not C3DM's 8) and one denoising step (an
 # action costs a tenth of the default 10, and the synthetic task also scores its training
 # episodes): the coordinator is under test here
-TINY = {"task": "synthetic", "epochs": 5, "demos": 4, "batch_size": 8, "eval_episodes": 2,
-        "image_size": 32, "encoder_width": 8, "timesteps": 1, "policy": {"noise_draws": 1}}
+TINY = {**BENCH_TINY, "epochs": 5, "eval_episodes": 2, "timesteps": 1}
 
 
 def wait_for(fn, timeout: float = 60.0, every: float = 0.1, what: str = "condition"):
