@@ -77,6 +77,7 @@ def test_a_sweep_of_includes_only_runs_exactly_its_includes():
                                            ("sample-efficiency-study", 34),
                                            ("timesteps-study", 30), ("drift-study", 10),
                                            ("distractors-study", 30), ("sweeping-check", 3),
-                                           ("c3dm-seed-check", 10), ("precision-study", 36)])
+                                           ("c3dm-seed-check", 10), ("precision-study", 36),
+                                           ("budgets-precision", 36)])
 def test_study_sweeps_expand_to_their_planned_runs(name, runs):
     assert len(expand(json.loads((ROOT / f"{name}.json").read_text()))) == runs
