@@ -21,19 +21,21 @@ from c3dm.vocab import task_info
 
 def make_episodes(task: str, *, backend: str | None = None, observation: str | None = None,
                   image_size: int = 64, distractors: str | None = None, hr_factor: int = 4,
-                  depth_noise: str | None = None, form: str | None = None):
+                  depth_noise: str | None = None, form: str | None = None,
+                  physics: str | None = None):
     """The episodes of ``task`` (module docstring); options a task does not take are
     ignored when ``None`` and refused otherwise. ``depth_noise``: a depth-sensor noise model
     on the observations (:mod:`c3dm.sim.depth_noise`; depth observations only); ``form``: the
-    task's form (``TaskInfo.forms``)."""
+    task's form (``TaskInfo.forms``); ``physics``: the simulator's physics settings
+    (:data:`c3dm.vocab.PHYSICS`)."""
     info = task_info(task)
     if form is not None:
         info.form(form)  # ValueError naming the valid forms
     if not info.simulated:
         if (backend or observation not in (None, "rgb") or distractors or form
-                or depth_noise not in (None, "none")):
+                or depth_noise not in (None, "none") or physics not in (None, "reference")):
             raise ValueError(f"task {task!r} has no simulator: no backend, observation, "
-                             "distractors, form or depth noise")
+                             "distractors, form, depth noise or physics")
         module, cls = info.impl.split(":")
         return getattr(importlib.import_module(module), cls)(image_size=image_size,
                                                              hr_factor=hr_factor)
@@ -44,6 +46,8 @@ def make_episodes(task: str, *, backend: str | None = None, observation: str | N
         options["depth_noise"] = depth_noise
     if form is not None:
         options["form"] = form
+    if physics is not None:
+        options["physics"] = physics
     return SimEnv(task=task, backend=backend or info.backends[0],
                   observation=observation or "rgb", image_size=image_size,
                   hr_factor=hr_factor, **options)
@@ -51,13 +55,13 @@ def make_episodes(task: str, *, backend: str | None = None, observation: str | N
 
 def record_demos(task: str, n: int, seed0: int, out: str | Path, *, backend: str | None = None,
                  image_size: int = 64, distractors: str | None = None, form: str | None = None,
-                 progress=None) -> dict:
+                 physics: str | None = None, progress=None) -> dict:
     """Run the oracle on seeds ``seed0, seed0 + 1, ...`` until ``n`` episodes succeeded and
     record them (both observations of a simulated task: ``read_demos`` picks one)."""
     from c3dm.sim.demos import record_demos as record
 
     env = make_episodes(task, backend=backend, image_size=image_size, distractors=distractors,
-                        form=form)
+                        form=form, physics=physics)
     return record(task, backend or "none", n, seed0, out, image_size=image_size,
                   progress=progress, env=env)
 

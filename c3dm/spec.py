@@ -43,6 +43,12 @@ null of other tasks are left out of every key (:data:`KEYLESS_FIELDS`), so keys 
 before it are still valid. Left out, ``distractors`` is the form's default set (paper form: the
 paper's table).
 
+``physics`` (``reference`` | ``fast``, :data:`c3dm.vocab.PHYSICS`; simulated tasks) is the
+simulator's physics settings for both the demonstrations and the evaluation, so it is in the
+demonstrations' key; at ``reference`` (the default, every result recorded before it) it is
+left out of every key. ``fast`` computes other trajectories of the same tasks
+(``docs/tasks.md``: their oracle success is measured there).
+
 ``eval_split``: ``test`` (the held-out episodes every reported figure uses) or ``validation``
 (a disjoint range of episodes: choose settings there, never on ``test``); see
 :class:`c3dm.vocab.SeedSplits`.
@@ -57,7 +63,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from c3dm.methods import Method, method, method_fields, methods
-from c3dm.vocab import BACKENDS, DEPTH_NOISE, DISTRACTOR_SETS, FORMS, OBSERVATIONS, TASKS
+from c3dm.vocab import BACKENDS, DEPTH_NOISE, DISTRACTOR_SETS, FORMS, OBSERVATIONS, PHYSICS, TASKS
 
 SPEC_VERSION = 2  # part of every key: bump when a stage's output changes meaning
 
@@ -73,15 +79,18 @@ PROFILES: dict[str, dict[str, Any]] = {
 COMMON_DEFAULTS: dict[str, Any] = {
     "backend": "pybullet", "observation": "rgb", "distractors": "seen", "timesteps": 10,
     "seed": 0, "eval_split": "test", "eval_depth_noise": "none", "task_form": FORMS[0],
+    "physics": PHYSICS[0],
 }
-SIM_FIELDS = ("backend", "eval_backend", "observation", "eval_depth_noise")
+SIM_FIELDS = ("backend", "eval_backend", "observation", "eval_depth_noise", "physics")
 DEPTH_FIELDS = ("eval_depth_noise",)  # apply only when observation is depth
 # fields added after results were recorded -> the default that computes what was computed
 # before: at it (or null) a key leaves the field out (module docstring)
-KEYLESS_FIELDS: dict[str, Any] = {"eval_depth_noise": "none", "task_form": FORMS[0]}
+KEYLESS_FIELDS: dict[str, Any] = {"eval_depth_noise": "none", "task_form": FORMS[0],
+                                  "physics": PHYSICS[0]}
 DISTRACTOR_FIELDS = ("distractors", "eval_distractors")
 
-DEMO_FIELDS = ("task", "backend", "demos", "seed", "distractors", "image_size", "task_form")
+DEMO_FIELDS = ("task", "backend", "demos", "seed", "distractors", "image_size", "task_form",
+               "physics")
 MODEL_FIELDS = DEMO_FIELDS + ("observation", "method", "epochs", "batch_size", "lr", "policy")
 STAGE_FIELDS = {"demos": DEMO_FIELDS, "model": MODEL_FIELDS, "eval": None}  # None: all fields
 
@@ -110,6 +119,10 @@ class RunSpec(BaseModel):
     distractors: Literal[DISTRACTOR_SETS] | None = None  # type: ignore[valid-type]
     task_form: Literal[FORMS] | None = None  # type: ignore[valid-type]
     eval_distractors: Literal[DISTRACTOR_SETS] | None = None  # type: ignore[valid-type]
+    physics: Literal[PHYSICS] | None = Field(  # type: ignore[valid-type]
+        None, description="the simulator's physics settings, for the demonstrations and the "
+        "evaluation: reference (default) or fast (the table a plane, cheaper resting bodies, "
+        "free-space moves as jumps; other trajectories, the same tasks: docs/tasks.md)")
     eval_depth_noise: Literal[DEPTH_NOISE] | None = Field(  # type: ignore[valid-type]
         None, description="depth-sensor noise on the evaluation's observations (depth "
         "observations only): none (default) or camera (Gaussian, edge dropout, 1 mm "
@@ -307,11 +320,13 @@ def resolve(data: dict | RunSpec) -> dict:
 def recorded_value(resolved: dict, name: str) -> Any:
     """A resolved spec's value of ``name``, also for one resolved before that field existed
     (:data:`KEYLESS_FIELDS`): the default where it applies (``eval_depth_noise``: depth
-    observations; ``task_form``: tasks with forms), else null, as :func:`resolve` would have
-    filled it."""
+    observations; ``task_form``: tasks with forms; ``physics``: simulated tasks), else null,
+    as :func:`resolve` would have filled it."""
     if name in resolved or name not in KEYLESS_FIELDS:
         return resolved.get(name)
     if name in DEPTH_FIELDS and resolved.get("observation") != "depth":
+        return None
+    if name in SIM_FIELDS and not TASKS[resolved["task"]].simulated:
         return None
     if name == "task_form" and not TASKS[resolved["task"]].forms:
         return None

@@ -26,6 +26,7 @@ DISTRACTOR_SETS = ("seen", "unseen", "mix", "none")  # mix: half the distractors
 # depth-sensor noise models of the evaluation (c3dm.sim.depth_noise); "none": exact maps
 DEPTH_NOISE = ("none", "camera")
 SPLITS = ("train", "validation", "test")
+PHYSICS = ("reference", "fast")  # simulator physics settings (c3dm.sim.backend); first: default
 FORMS = ("strict", "paper")  # a precision task's forms (TaskInfo.forms); the first is the default
 
 RUN_STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")

@@ -25,7 +25,7 @@ POLICY = "policy."  # a policy setting as an axis: ``policy.<setting>``
 # are dropped when another axis determines them (``noisy_samples`` follows ``constrain``).
 AXIS_PRIORITY = (
     "method", "constrain", "task", "task_form", "drift", "distractors", "eval_distractors",
-    "backend", "eval_backend", "observation", "eval_depth_noise", "demos", "timesteps",
+    "backend", "eval_backend", "physics", "observation", "eval_depth_noise", "demos", "timesteps",
     "epochs", "eval_episodes", "batch_size", "lr", "encoder_width", "image_size", "schedule",
     "profile", "zoom_ratio", "noisy_samples",
 )
@@ -99,6 +99,8 @@ def value_label(axis: str, v: Any) -> str:
         return "drift" if v else "no drift"
     if axis == "task_form" and v is not None:
         return f"{v} form"
+    if axis == "physics" and v is not None:
+        return f"{v} physics"
     if axis == "method":
         return method_name(v)
     if axis == "eval_depth_noise" and isinstance(v, str):

@@ -50,12 +50,14 @@ def action_errors(space, pred: np.ndarray, true: np.ndarray, metres_per_unit: fl
 
 def make_env(r: dict):
     """The evaluation episodes of a resolved spec (one shot for pick-and-place tasks), with
-    its depth-sensor noise model (``eval_depth_noise``) on depth observations."""
+    its depth-sensor noise model (``eval_depth_noise``) on depth observations and its
+    ``physics``."""
     from c3dm.episodes import make_episodes
 
     env = make_episodes(r["task"], backend=r["eval_backend"], observation=r["observation"],
                         image_size=r["image_size"], distractors=r["eval_distractors"],
-                        depth_noise=r.get("eval_depth_noise"), form=r.get("task_form"))
+                        depth_noise=r.get("eval_depth_noise"), form=r.get("task_form"),
+                        physics=r.get("physics"))
     if env.task.primitive == "pick_place":
         env.max_steps = 1
     return env

@@ -225,7 +225,7 @@ def _demos(r: dict, key: str, cache: Cache, log: RunLog):
         summary = record_demos(r["task"], r["demos"], seed0, tmp / "demos.mcap",
                                backend=r["backend"], image_size=r["image_size"],
                                distractors=r["distractors"], form=r.get("task_form"),
-                               progress=progress)
+                               physics=r.get("physics"), progress=progress)
         atomic_json(tmp / "summary.json", summary)
         log.event(event="stage", stage="demos", status="done")
 

@@ -17,6 +17,7 @@ import numpy as np
 
 from c3dm.sim.camera import Camera
 from c3dm.sim.scene import Body, Scene
+from c3dm.vocab import PHYSICS  # with the other run vocabularies (a RunSpec field)
 
 BACKENDS = {
     "pybullet": "c3dm.sim.pybullet_backend:PybulletBackend",
@@ -29,7 +30,9 @@ BACKENDS = {
 #   resting bodies cost less (pybullet: maximal-coordinate rigid bodies instead of
 #   one-link multibodies; MuJoCo: its sleeping of resting bodies). Trajectories differ
 #   from ``reference`` (not bit for bit); oracle success rates are measured in the bench.
-PHYSICS = ("reference", "fast")
+#   The effector's free-space moves (from its parking pose to the first hover, and back up
+#   to park with nothing held) are jumps, not simulated (``Mover.travel``): they touch
+#   nothing, and they were a quarter of sweeping-piles' steps.
 
 
 def check_backend(name: str) -> str:
@@ -107,6 +110,15 @@ class Backend(ABC):
 
     @abstractmethod
     def _drive_effector(self, pos, quat) -> None: ...
+
+    def teleport_effector(self, pos, quat) -> None:
+        """Put the effector (and its fingers) at a pose at once, at rest, its target there
+        too: ``physics="fast"``'s free-space moves (:meth:`c3dm.sim.effectors.Mover.travel`)."""
+        self._place_effector(np.asarray(pos, float), np.asarray(quat, float))
+        self.set_effector_target(pos, quat)
+
+    @abstractmethod
+    def _place_effector(self, pos, quat) -> None: ...
 
     @abstractmethod
     def effector_contacts(self) -> set[str]:

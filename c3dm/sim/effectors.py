@@ -105,10 +105,21 @@ class Mover:
         self.pose = target
         return hit
 
+    def travel(self, pos, quat) -> None:
+        """A move through free space with nothing held: from the parking pose down to the first
+        hover, or from the last hover up to park. Simulated like :meth:`to`; with
+        ``physics="fast"`` a jump (:meth:`Backend.teleport_effector`), since it touches
+        nothing on the way."""
+        if self.sim.fast and self.sim.attached is None:
+            self.sim.teleport_effector(pos, quat)
+            self.pose = (np.asarray(pos, float), np.asarray(quat, float))
+        else:
+            self.to(pos, quat)
+
     def park(self) -> None:
         """Straight up, out of the camera's depth range, before the next observation."""
         x, y, _ = self.pose[0]
-        self.to((x, y, self.cfg.park_z), self.pose[1])
+        self.travel((x, y, self.cfg.park_z), self.pose[1])
 
 
 def pick_place(sim: Backend, action: np.ndarray, cfg: MotionConfig) -> dict:
@@ -116,7 +127,7 @@ def pick_place(sim: Backend, action: np.ndarray, cfg: MotionConfig) -> dict:
     pick_pos, pick_q = pose_from_action(action[:6])
     place_pos, place_q = pose_from_action(action[6:])
     mv = Mover(sim, cfg)
-    mv.to(_hover(pick_pos, cfg), pick_q)
+    mv.travel(_hover(pick_pos, cfg), pick_q)
     hit = mv.to(pick_pos, pick_q, cfg.approach_speed, stop_on_contact=True)
     if not hit:  # keep descending a little, like a real suction approach, until contact
         hit = mv.to(
@@ -140,7 +151,7 @@ def push(sim: Backend, action: np.ndarray, cfg: MotionConfig) -> dict:
     p0, q0 = pose_from_action(action[:6])
     p1, q1 = pose_from_action(action[6:])
     mv = Mover(sim, cfg)
-    mv.to(_hover(p0, cfg), q0)
+    mv.travel(_hover(p0, cfg), q0)
     mv.to(p0, q0, cfg.approach_speed)
     mv.to(p1, q1, cfg.approach_speed)
     mv.to(_hover(p1, cfg), q1)
@@ -170,7 +181,7 @@ def grasp_place(sim: Backend, action: np.ndarray, cfg: MotionConfig) -> dict:
 
     mv = Mover(sim, cfg, smooth=True)
     sim.set_jaw(cfg.jaw_open)
-    mv.to(above(hover_pick), pick_q)
+    mv.travel(above(hover_pick), pick_q)
     mv.to(hover_pick, pick_q)
     hit = mv.to(pick_pos, pick_q, cfg.approach_speed, stop_on_contact=True)
     if hit and np.linalg.norm(sim.pose("effector")[0] - pick_pos) > cfg.blocked:

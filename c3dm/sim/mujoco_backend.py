@@ -293,6 +293,16 @@ class MujocoBackend(Backend):
         self.data.qvel[dof : dof + 6] = 0
         mujoco.mj_forward(self.model, self.data)
 
+    def _place_effector(self, pos, quat) -> None:
+        self._drive_effector(pos, quat)  # suction, spatula: the effector is the mocap body
+        if self._gripper:  # the gripper's palm has a free joint, welded to the mocap target
+            j = self.model.body_jntadr[self._ee]
+            q, dof = self.model.jnt_qposadr[j], self.model.jnt_dofadr[j]
+            self.data.qpos[q : q + 3] = pos
+            self.data.qpos[q + 3 : q + 7] = quat / np.linalg.norm(quat)
+            self.data.qvel[dof : dof + 6] = 0
+        mujoco.mj_forward(self.model, self.data)
+
     def _drive_effector(self, pos, quat) -> None:
         self.data.mocap_pos[0] = pos
         self.data.mocap_quat[0] = quat

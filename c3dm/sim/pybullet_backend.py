@@ -220,6 +220,9 @@ class PybulletBackend(Backend):
         self.client.resetBasePositionAndOrientation(bid, list(com_pos), _xyzw(quat))
         self.client.resetBaseVelocity(bid, [0, 0, 0], [0, 0, 0])
 
+    def _place_effector(self, pos, quat) -> None:
+        self.set_pose("effector", pos, quat)  # a multibody gripper's fingers keep their joints
+
     def _drive_effector(self, pos, quat) -> None:
         self._change_constraint(self._drive, list(map(float, pos)), _xyzw(quat), maxForce=2000)
 

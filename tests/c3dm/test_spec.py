@@ -103,7 +103,7 @@ CHANGES = {
     "timesteps": 5, "demos": 12, "epochs": 7, "batch_size": 16, "lr": 3e-4,
     "noisy_samples": 4, "zoom_ratio": 0.3, "schedule": "cos2", "encoder_width": 32,
     "image_size": 96, "eval_episodes": 20, "seed": 9, "eval_split": "validation",
-    "eval_depth_noise": "camera", "task_form": "paper",
+    "eval_depth_noise": "camera", "task_form": "paper", "physics": "fast",
 }
 EVAL_ONLY = {"timesteps", "eval_backend", "eval_distractors", "eval_episodes", "eval_split",
              "eval_depth_noise", "profile"}
@@ -129,7 +129,7 @@ def test_stage_keys_change_exactly_when_their_fields_change(field):
     assert k0["eval"] != k1["eval"] and run_key(base) != run_key(changed)
     assert (k0["demos"] != k1["demos"]) == bool(differs & {"task", "backend", "demos", "seed",
                                                            "distractors", "image_size",
-                                                           "task_form"})
+                                                           "task_form", "physics"})
     assert (k0["model"] != k1["model"]) == bool(differs & set(MODEL_FIELDS))
     if field in EVAL_ONLY:
         assert k0["model"] == k1["model"] and k0["demos"] == k1["demos"]

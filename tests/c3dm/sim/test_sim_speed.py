@@ -147,3 +147,42 @@ def test_package_read_demos_passes_observation(tmp_path):
     np.testing.assert_array_equal(rgb.image[0], obs["image"])
     with pytest.raises(ValueError, match="valid observations: rgb, depth"):
         read_demos(tmp_path / "x.mcap", observation="ir")
+
+
+@pytest.mark.parametrize("backend", ["pybullet", "mujoco"])
+@pytest.mark.parametrize("task", ["place-red-in-green", "kitting-part"])  # suction, gripper
+def test_fast_physics_jumps_the_free_space_moves(backend, task):
+    """``physics="fast"``: the effector jumps from its parking pose to the first hover (it
+    touches nothing on the way), and only the effector moves when it does; the oracle still
+    succeeds, in fewer steps than with ``reference``."""
+    import numpy as np
+
+    steps = {}
+    for physics in ("reference", "fast"):
+        env = SimEnv(task=task, backend=backend, physics=physics, views=())
+        try:
+            env.reset(seed=3)
+            sim, n = env.sim, [0]
+            step = sim.step
+
+            def counted(k=1, step=step, n=n):
+                n[0] += k
+                step(k)
+
+            sim.step = counted
+            if physics == "fast":
+                before = sim.poses()
+                goal = (np.array([0.45, 0.05, 0.3]), np.array([0.0, 0.0, 1.0, 0.0]))
+                sim.teleport_effector(*goal)
+                pos, quat = sim.pose("effector")
+                assert np.allclose(pos, goal[0], atol=1e-9) and abs(abs(quat @ goal[1]) - 1) < 1e-9
+                after = sim.poses()
+                moved = max(float(np.abs(before[k][0] - after[k][0]).max()) for k in before)
+                assert moved < 1e-4, moved  # MuJoCo: the poses catch up with the last step
+                sim.teleport_effector(*env.sim.target)  # back where it was parked
+            _, _, terminated, _, info = env.step(env.oracle_action())
+            assert info["success"] and terminated, (physics, info)
+            steps[physics] = n[0]
+        finally:
+            env.close()
+    assert steps["fast"] < steps["reference"]
