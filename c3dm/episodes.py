@@ -22,12 +22,13 @@ from c3dm.vocab import task_info
 def make_episodes(task: str, *, backend: str | None = None, observation: str | None = None,
                   image_size: int = 64, distractors: str | None = None, hr_factor: int = 4,
                   depth_noise: str | None = None, form: str | None = None,
-                  physics: str | None = None):
+                  physics: str | None = None, observe_last: bool = True):
     """The episodes of ``task`` (module docstring); options a task does not take are
     ignored when ``None`` and refused otherwise. ``depth_noise``: a depth-sensor noise model
     on the observations (:mod:`c3dm.sim.depth_noise`; depth observations only); ``form``: the
     task's form (``TaskInfo.forms``); ``physics``: the simulator's physics settings
-    (:data:`c3dm.vocab.PHYSICS`)."""
+    (:data:`c3dm.vocab.PHYSICS`); ``observe_last=False``: a simulated episode's last
+    observation is not rendered (zeros), for callers that never read it."""
     info = task_info(task)
     if form is not None:
         info.form(form)  # ValueError naming the valid forms
@@ -48,7 +49,7 @@ def make_episodes(task: str, *, backend: str | None = None, observation: str | N
         options["form"] = form
     if physics is not None:
         options["physics"] = physics
-    return SimEnv(task=task, backend=backend or info.backends[0],
+    return SimEnv(observe_last=observe_last, task=task, backend=backend or info.backends[0],
                   observation=observation or "rgb", image_size=image_size,
                   hr_factor=hr_factor, **options)
 
@@ -61,7 +62,7 @@ def record_demos(task: str, n: int, seed0: int, out: str | Path, *, backend: str
     from c3dm.sim.demos import record_demos as record
 
     env = make_episodes(task, backend=backend, image_size=image_size, distractors=distractors,
-                        form=form, physics=physics)
+                        form=form, physics=physics, observe_last=False)
     return record(task, backend or "none", n, seed0, out, image_size=image_size,
                   progress=progress, env=env)
 

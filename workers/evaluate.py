@@ -57,7 +57,7 @@ def make_env(r: dict):
     env = make_episodes(r["task"], backend=r["eval_backend"], observation=r["observation"],
                         image_size=r["image_size"], distractors=r["eval_distractors"],
                         depth_noise=r.get("eval_depth_noise"), form=r.get("task_form"),
-                        physics=r.get("physics"))
+                        physics=r.get("physics"), observe_last=False)
     if env.task.primitive == "pick_place":
         env.max_steps = 1
     return env

@@ -17,7 +17,10 @@ settings, ``c3dm.sim.backend.PHYSICS``; ``"fast"`` changes trajectories (see the
 depth-sensor noise model (:mod:`c3dm.sim.depth_noise`) applied to every height-map view
 (``image``, ``image_hr``, ``depth``, ``depth_hr``), drawn from a generator seeded by the
 episode's seed alone, so an episode's noisy observations are reproducible and its scene is
-the clean one's.
+the clean one's. ``observe_last`` (a named option, default ``True``): with ``False`` the
+observation returned with ``terminated`` or ``truncated`` is all zeros, not rendered, for the
+pipelines that never read it (evaluation and demonstration recording: one render fewer an
+episode); everything else is the same.
 """
 
 from __future__ import annotations
@@ -72,6 +75,7 @@ class SimEnv(gym.Env):
         views: tuple[str, ...] | None = None,
         physics: str = "reference",
         depth_noise: str = "none",
+        observe_last: bool = True,
         **task_options,
     ) -> None:
         check_choice("observation", observation, OBSERVATIONS)
@@ -79,7 +83,7 @@ class SimEnv(gym.Env):
         if depth_noise != "none" and observation != "depth":
             raise ValueError(f"depth_noise {depth_noise!r} applies only to "
                              f"observation='depth', got observation={observation!r}")
-        self.depth_noise = depth_noise
+        self.depth_noise, self.observe_last = depth_noise, bool(observe_last)
         self._noise_rng = episode_rng(None)
         self.views = VIEWS if views is None else tuple(dict.fromkeys(views))
         for v in self.views:
@@ -143,7 +147,11 @@ class SimEnv(gym.Env):
         self.last_score, self.steps = score, self.steps + 1
         terminated = bool(self.task.done(score))
         truncated = bool(not terminated and self.steps >= self.max_steps)
-        self._obs = self._observe()
+        if self.observe_last or not (terminated or truncated):
+            self._obs = self._observe()
+        else:  # nobody reads it (observe_last=False): zeros of the right shapes
+            self._obs = {k: np.zeros(sp.shape, sp.dtype)
+                         for k, sp in self.observation_space.spaces.items()}
         return self._obs, float(reward), terminated, truncated, self._info(**result)
 
     def render(self):

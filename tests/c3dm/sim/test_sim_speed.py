@@ -186,3 +186,31 @@ def test_fast_physics_jumps_the_free_space_moves(backend, task):
         finally:
             env.close()
     assert steps["fast"] < steps["reference"]
+
+
+def test_observe_last_false_skips_only_the_last_render():
+    """``observe_last=False``: the terminal observation is zeros (not rendered); the episode's
+    scores, successes and earlier observations are the same as with the default."""
+    import numpy as np
+
+    out = {}
+    for last in (True, False):
+        env = SimEnv(task="place-red-in-green", backend="mujoco", observe_last=last)
+        try:
+            obs0, _ = env.reset(seed=5)
+            calls = [0]
+            render = env.sim.render
+
+            def counted(*a, render=render, calls=calls, **k):
+                calls[0] += 1
+                return render(*a, **k)
+
+            env.sim.render = counted
+            obs1, reward, terminated, _, info = env.step(env.oracle_action())
+            out[last] = (obs0, obs1, reward, info, calls[0])
+        finally:
+            env.close()
+    assert out[True][4] == 1 and out[False][4] == 0
+    assert all(np.array_equal(out[True][0][k], out[False][0][k]) for k in out[True][0])
+    assert out[True][2:4] == out[False][2:4] and out[False][3]["success"]
+    assert all(not v.any() and v.shape == out[True][1][k].shape for k, v in out[False][1].items())
