@@ -38,8 +38,12 @@ print("| " + " | ".join(axes) + " | seeds | episodes | success (%) | pick pos (c
 print("|" + "---|" * (len(axes) + 9))
 for cell, per_seed in sorted(cells.items(), key=lambda kv: tuple(map(str, kv[0]))):
     eps = [e for _, es in per_seed for e in es]
-    col = lambda k: [e[k] for e in eps]  # noqa: E731
-    flips = lambda k: 100 * sum(e[k] > 90 for e in eps) / len(eps)  # noqa: E731
+    def col(k, eps=eps):
+        return [e[k] for e in eps]
+
+    def flips(k, eps=eps):
+        return 100 * sum(e[k] > 90 for e in eps) / len(eps)
+
     print("| " + " | ".join(str(v) for v in cell)
           + f" | {len(per_seed)} | {len(eps)} | {100 * statistics.mean(col('success')):.1f}"
           + f" | {med(col('pick_pos_err_cm')):.2f} | {med(col('pick_rot_err_deg')):.1f}"
