@@ -7,6 +7,13 @@ interval over seeds and episodes (reports.stats, the reports' own), each seed's 
 Rows are result-row files (``c3dm results export``); a cell is every finished run that agrees
 on the ``--by`` axes and on everything else but the seed (so a file holding two settings of
 an axis not named in ``--by`` prints them as separate cells, labelled by what differs).
+
+``--diff AXIS=A,B`` adds a table of differences: for each pair of cells that agree on every
+``--by`` axis but ``AXIS``, the mean of the ``A`` cell minus the ``B`` cell, its 95 %
+bootstrap interval (``reports.stats.compare``) and whether it excludes 0 (a real gap):
+
+    .venv/bin/python docs/results/cells.py ROWS.jsonl --by method,task \
+        --diff method=c3dm,diffusion-policy
 """
 
 from __future__ import annotations
@@ -18,7 +25,7 @@ from pathlib import Path
 
 from reports.cli import _rows_from_files
 from reports.rows import cell_spec, is_finished, spec_get
-from reports.stats import aggregate
+from reports.stats import aggregate, compare
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -28,7 +35,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--by", required=True, help="comma-separated axes that name a cell")
     p.add_argument("--metric", default="success_rate")
     p.add_argument("--also", default="", help="comma-separated metrics to show as means")
+    p.add_argument("--diff", default="", metavar="AXIS=A,B",
+                   help="also print cell A minus cell B of this axis, per pair of cells")
     args = p.parse_args(argv)
+    diff = None
+    if args.diff:
+        axis, _, values = args.diff.partition("=")
+        pair = values.split(",")
+        if not axis or len(pair) != 2:
+            p.error(f"--diff takes AXIS=A,B, got {args.diff!r}")
+        diff = (axis, pair)
     for f in args.files:
         if not Path(f).is_file():
             p.error(f"no such file: {f}")
@@ -62,7 +78,30 @@ def main(argv: list[str] | None = None) -> int:
                                  f"{seeds} (seeds {', '.join(str(s) for s in st.seeds)})",
                                  f"{st.n_runs} x {st.n_episodes // max(1, st.n_runs)}",
                                  *extra]) + " |")
+    if diff is not None:
+        _print_diffs(keyed, by, diff, args.metric, 100 if pct else 1)
     return 0
+
+
+def _print_diffs(cells: list[list[dict]], by: list[str], diff, metric: str, scale: int) -> None:
+    axis, (a, b) = diff
+    rest = [x for x in by if x != axis]
+    groups: dict[tuple, dict[str, list[dict]]] = defaultdict(dict)
+    for rs in cells:
+        value = str(spec_get(rs[0]["spec"], axis))
+        if value in (a, b):
+            groups[tuple(str(spec_get(rs[0]["spec"], x)) for x in rest)][value] = rs
+    print()
+    head = [*rest, f"{a} - {b}", "95 % interval", "a real gap?"]
+    print("| " + " | ".join(head) + " |")
+    print("|" + "---|" * len(head))
+    for key, pair in groups.items():
+        if len(pair) < 2:
+            continue
+        c = compare(pair[a], pair[b], metric)
+        ci = f"[{c.ci95[0] * scale:+.1f}, {c.ci95[1] * scale:+.1f}]" if c.ci95 else "-"
+        print("| " + " | ".join([*key, f"{c.diff * scale:+.1f}", ci,
+                                 "yes" if c.real else "no"]) + " |")
 
 
 if __name__ == "__main__":
