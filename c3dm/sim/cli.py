@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 
 from c3dm.vocab import BACKENDS as BACKEND_NAMES
@@ -145,7 +144,6 @@ def _add_common(p: argparse.ArgumentParser, episodes: bool = True) -> None:
 def cmd_check(args) -> int:
     opts = _env_options(args)
     episodes, seed = _int(args.episodes, "episode count", 1), _int(args.seed, "seed", 0)
-    os.environ.setdefault("MUJOCO_GL", "egl")
     from c3dm.sim.check import oracle_check
 
     bar = _progress(episodes, f"{args.task}/{args.backend}")
@@ -171,7 +169,6 @@ def cmd_demos(args) -> int:
     n, seed = _int(args.n, "demonstration count", 1), _int(args.seed, "seed", 0)
     if not args.out.endswith(".mcap"):
         raise _usage(f"--out must name a .mcap file, got {args.out!r}")
-    os.environ.setdefault("MUJOCO_GL", "egl")
     from c3dm.sim.demos import record_demos
 
     bar = _progress(n, f"demos {args.task}/{args.backend}")
@@ -221,7 +218,6 @@ def cmd_bench(args) -> int:
 
     physics = _choices(args.physics or ["reference"], PHYSICS, "physics setting")
     renders = _choices(args.render or ["rendered"], ("rendered", "unrendered"), "render mode")
-    os.environ.setdefault("MUJOCO_GL", "egl")
     from c3dm.sim.bench import bench_sim
 
     bar = _progress(len(tasks) * len(backends), "bench sim")
@@ -268,7 +264,6 @@ def cmd_gap(args) -> int:
     both = [t for t in TASK_NAMES if set(BACKEND_NAMES) <= set(task_info(t).backends)]
     tasks = _choices(args.tasks or [",".join(GAP_TASKS)], both, "task")
     noise = _choices(args.noise or ["camera"], DEPTH_NOISE[1:], "depth noise model")
-    os.environ.setdefault("MUJOCO_GL", "egl")
     from c3dm.sim.gap import sim_gap
 
     bar = _progress(len(tasks) * episodes, "bench sim-gap")

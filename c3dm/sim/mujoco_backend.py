@@ -12,8 +12,15 @@ but never the table.
 
 from __future__ import annotations
 
-import mujoco
-import numpy as np
+import os
+
+# Headless by default, here, where mujoco is first imported: the coordinator, its workers and
+# CI have no display, and without a GL platform MuJoCo's first render fails (MjrContext: "an
+# OpenGL platform library has not been loaded"). Set MUJOCO_GL (glfw, osmesa) to override.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
 
 from c3dm.sim.backend import Backend, part_volumes
 from c3dm.sim.camera import mujoco_camera_xml, mujoco_height

@@ -124,3 +124,17 @@ def test_bench_sim_gap_json():
             "pixels"]
         assert 0 < sims[view]["edge_fraction"] < 0.5
     assert noise["backend"] == "pybullet" and noise["depth_hr"]["hole_fraction"] > 0
+
+
+def test_mujoco_renders_without_mujoco_gl_in_the_environment():
+    """A coordinator started without ``MUJOCO_GL`` (``c3dm serve`` by hand, not ``make
+    serve``) used to fail every MuJoCo evaluation at its first render; the backend now picks
+    the headless EGL platform itself unless told otherwise."""
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    code = ("from c3dm.sim.env import SimEnv; e = SimEnv(task='place-red-in-green', "
+            "backend='mujoco'); obs, _ = e.reset(seed=0); print(obs['image_hr'].shape, "
+            "int(obs['image_hr'].max() > 0))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=env, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["(256,", "256,", "3)", "1"]
