@@ -353,3 +353,20 @@ def test_task_form_applies_to_the_tasks_with_forms_and_keeps_the_recorded_keys(m
         assert exc.value.details[0]["path"] == "task_form"
         assert path_msg in exc.value.details[0]["message"]
     assert "task_form" not in drop_inapplicable({"task": "synthetic", "task_form": "paper"})
+
+
+def test_physics_applies_to_simulated_tasks_and_is_keyless_at_reference():
+    """``physics`` came after every recorded row: at ``reference`` the keys are those of a
+    spec that does not name it; ``fast`` is new demonstrations; a task without a simulator
+    refuses it."""
+    plain, ref = resolve({}), resolve({"physics": "reference"})
+    assert plain == ref and plain["physics"] == "reference"
+    assert run_key(plain) == run_key({k: v for k, v in plain.items() if k != "physics"})
+    fast = resolve({"physics": "fast"})
+    assert stage_keys(fast)["demos"] != stage_keys(plain)["demos"]
+    assert resolve({"task": "synthetic"})["physics"] is None
+    for bad, msg in (({"physics": "quick"}, "'reference' or 'fast'"),
+                     ({"task": "synthetic", "physics": "fast"}, "does not apply to task")):
+        with pytest.raises(SpecError) as exc:
+            resolve(bad)
+        assert exc.value.details[0]["path"] == "physics" and msg in exc.value.details[0]["message"]
