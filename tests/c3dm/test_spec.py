@@ -287,8 +287,9 @@ def test_eval_depth_noise_at_its_default_keeps_the_keys_of_earlier_depth_runs(
 
 def test_recorded_result_rows_keep_their_keys_with_the_depth_noise_field(monkeypatch):
     """Every run row committed under docs/results (most recorded before ``eval_depth_noise``):
-    its default there (null for RGB, ``none`` for depth), and their run and stage keys
-    unchanged."""
+    its default there (null for RGB, ``none`` for depth) where the row does not name it, the
+    row's own value where it does (the sim-gap study's ``camera``), and their run and stage
+    keys unchanged."""
     import json
     from pathlib import Path
 
@@ -305,7 +306,8 @@ def test_recorded_result_rows_keep_their_keys_with_the_depth_noise_field(monkeyp
             task, version=row["metrics"].get("task_version", 1)))
         r = _resolve_recorded(row["spec"])
         noise = "none" if row["spec"]["observation"] == "depth" else None  # its default
-        assert row["spec"].get("eval_depth_noise", noise) == noise == r["eval_depth_noise"]
+        assert r["eval_depth_noise"] == row["spec"].get("eval_depth_noise", noise)  # or chosen
+        assert r["eval_depth_noise"] == noise or row["spec"]["observation"] == "depth"
         assert run_key(r) == row["run_key"] and stage_keys(r) == row["stage_keys"]
 
 
