@@ -293,21 +293,20 @@ class MujocoBackend(Backend):
         return self.data.xpos[i].copy(), self.data.xquat[i].copy()
 
     def set_pose(self, name: str, pos, quat) -> None:
-        j = self.model.jnt_qposadr[self._free[name]]
-        dof = self.model.jnt_dofadr[self._free[name]]
-        self.data.qpos[j : j + 3] = pos
-        self.data.qpos[j + 3 : j + 7] = np.asarray(quat) / np.linalg.norm(quat)
-        self.data.qvel[dof : dof + 6] = 0
+        self._set_free_joint(self._free[name], pos, quat)
         mujoco.mj_forward(self.model, self.data)
+
+    def _set_free_joint(self, joint: int, pos, quat) -> None:
+        """A free joint's pose, at rest (``mj_forward`` left to the caller)."""
+        q, dof = self.model.jnt_qposadr[joint], self.model.jnt_dofadr[joint]
+        self.data.qpos[q : q + 3] = pos
+        self.data.qpos[q + 3 : q + 7] = np.asarray(quat) / np.linalg.norm(quat)
+        self.data.qvel[dof : dof + 6] = 0
 
     def _place_effector(self, pos, quat) -> None:
         self._drive_effector(pos, quat)  # suction, spatula: the effector is the mocap body
         if self._gripper:  # the gripper's palm has a free joint, welded to the mocap target
-            j = self.model.body_jntadr[self._ee]
-            q, dof = self.model.jnt_qposadr[j], self.model.jnt_dofadr[j]
-            self.data.qpos[q : q + 3] = pos
-            self.data.qpos[q + 3 : q + 7] = quat / np.linalg.norm(quat)
-            self.data.qvel[dof : dof + 6] = 0
+            self._set_free_joint(self.model.body_jntadr[self._ee], pos, quat)
         mujoco.mj_forward(self.model, self.data)
 
     def _drive_effector(self, pos, quat) -> None:
