@@ -30,7 +30,9 @@ and ``eval_split`` only change the evaluation: a sweep over them trains once per
 ``eval_depth_noise``: the depth-sensor noise model of the evaluation's observations
 (:data:`c3dm.vocab.DEPTH_NOISE`; ``none``, the default, or ``camera``,
 :mod:`c3dm.sim.depth_noise`); it applies only when ``observation`` is ``depth`` (null
-otherwise, and an explicit value is an error).
+otherwise, and an explicit value is an error). ``train_depth_noise``: the same models drawn
+afresh on every training batch's height maps (domain randomisation, ``c3dm.train``), so it is
+in the model's key; ``none`` is the default and, like every field added later, left out of keys.
 
 **Fields added later keep old keys** (:data:`KEYLESS_FIELDS`): a field introduced after
 results were recorded, at the default that computes what was computed before it existed (or
@@ -78,20 +80,22 @@ PROFILES: dict[str, dict[str, Any]] = {
 }
 COMMON_DEFAULTS: dict[str, Any] = {
     "backend": "pybullet", "observation": "rgb", "distractors": "seen", "timesteps": 10,
-    "seed": 0, "eval_split": "test", "eval_depth_noise": "none", "task_form": FORMS[0],
-    "physics": PHYSICS[0],
+    "seed": 0, "eval_split": "test", "eval_depth_noise": "none", "train_depth_noise": "none",
+    "task_form": FORMS[0], "physics": PHYSICS[0],
 }
-SIM_FIELDS = ("backend", "eval_backend", "observation", "eval_depth_noise", "physics")
-DEPTH_FIELDS = ("eval_depth_noise",)  # apply only when observation is depth
+SIM_FIELDS = ("backend", "eval_backend", "observation", "eval_depth_noise", "train_depth_noise",
+              "physics")
+DEPTH_FIELDS = ("eval_depth_noise", "train_depth_noise")  # only when observation is depth
 # fields added after results were recorded -> the default that computes what was computed
 # before: at it (or null) a key leaves the field out (module docstring)
-KEYLESS_FIELDS: dict[str, Any] = {"eval_depth_noise": "none", "task_form": FORMS[0],
-                                  "physics": PHYSICS[0]}
+KEYLESS_FIELDS: dict[str, Any] = {"eval_depth_noise": "none", "train_depth_noise": "none",
+                                  "task_form": FORMS[0], "physics": PHYSICS[0]}
 DISTRACTOR_FIELDS = ("distractors", "eval_distractors")
 
 DEMO_FIELDS = ("task", "backend", "demos", "seed", "distractors", "image_size", "task_form",
                "physics")
-MODEL_FIELDS = DEMO_FIELDS + ("observation", "method", "epochs", "batch_size", "lr", "policy")
+MODEL_FIELDS = DEMO_FIELDS + ("observation", "method", "epochs", "batch_size", "lr", "policy",
+                              "train_depth_noise")
 STAGE_FIELDS = {"demos": DEMO_FIELDS, "model": MODEL_FIELDS, "eval": None}  # None: all fields
 
 
@@ -127,6 +131,9 @@ class RunSpec(BaseModel):
         None, description="depth-sensor noise on the evaluation's observations (depth "
         "observations only): none (default) or camera (Gaussian, edge dropout, 1 mm "
         "quantisation; docs/tasks.md)")
+    train_depth_noise: Literal[DEPTH_NOISE] | None = Field(  # type: ignore[valid-type]
+        None, description="the same noise model drawn afresh on every training batch's height "
+        "maps (depth observations only): none (default) or camera; docs/tasks.md")
     constrain: Literal["zoom", "mask"] | None = None
     drift: bool | None = None
     timesteps: int | None = Field(None, ge=1, le=1000)

@@ -37,11 +37,13 @@ class Trainer:
     the run), then cosine decay of the learning rate to 0, and an exponential moving average of
     the weights (decay ``min(ema, (1 + k) / (10 + k))`` at step k; 0 turns it off) that is
     loaded into the policy at the end. Batches are drawn with replacement from ``demos``.
+    ``depth_noise`` (a model of :mod:`c3dm.sim.depth_noise`; height-map demonstrations only):
+    every batch's height maps get a fresh draw of that sensor noise (:class:`DepthAugment`).
     """
 
     def __init__(self, policy: Policy, demos: DemoSet, steps: int, batch_size: int = 64,
                  lr: float = 1e-4, seed: int = 0, ema: float = 0.999, warmup: int = 50,
-                 epoch_steps: int | None = None):
+                 epoch_steps: int | None = None, depth_noise: str = "none"):
         if steps < 1 or batch_size < 1:
             raise ValueError("steps and batch_size must be >= 1")
         self.policy, self.steps, self.batch_size, self.ema = policy, steps, batch_size, ema
@@ -50,6 +52,7 @@ class Trainer:
         self.gen = torch.Generator().manual_seed(seed)
         policy.set_image_stats(demos)
         self.data = DemoTensors(demos)
+        self.noise = DepthAugment(demos, depth_noise) if depth_noise != "none" else None
         self.opt = torch.optim.Adam(policy.parameters(), lr=lr)
         ramp = max(1, min(warmup, steps // 10))
         self.sched = torch.optim.lr_scheduler.LambdaLR(
@@ -96,7 +99,10 @@ class Trainer:
                    mininterval=2.0)
         for _ in bar:
             idx = torch.randint(0, len(data), (self.batch_size,), generator=self.gen)
-            loss = policy.compute_loss(data.batch(idx), self.gen)
+            batch = data.batch(idx)
+            if self.noise is not None:
+                batch["image_hr"] = self.noise(batch["image_hr"], idx, self.gen)
+            loss = policy.compute_loss(batch, self.gen)
             self.opt.zero_grad(set_to_none=True)
             loss.backward()
             self.opt.step()
@@ -124,6 +130,41 @@ class Trainer:
                 "images_per_s": n * self.batch_size / max(self.seconds, 1e-9),
                 "loss_first": float(np.mean(self.losses[:20])),
                 "loss_last": float(np.mean(self.losses[-20:])), "losses": self.losses}
+
+
+class DepthAugment:
+    """Training-side depth noise (RunSpec ``train_depth_noise``; domain randomisation): the
+    evaluation's sensor model (:mod:`c3dm.sim.depth_noise`, the same function) on every
+    batch's high-resolution height maps ``(B, 1, Hh, Wh)``, metres, a fresh draw each step.
+
+    The edge bands come from the clean maps and are computed once per demonstration. The draws
+    come from a numpy generator seeded from the trainer's torch generator, so a run restored
+    from its checkpoint continues with the same noise. Policies see only ``image_hr`` in
+    training (their whole view is resampled from it), so no low-resolution map is needed.
+    """
+
+    def __init__(self, demos: DemoSet, model: str):
+        from c3dm.sim.camera import Camera
+        from c3dm.sim.depth_noise import edge_band
+        from c3dm.sim.env import MAX_HEIGHT
+
+        hr = demos.image_hr
+        if hr.shape[-1] != 1 or hr.dtype != np.float32:
+            raise ValueError(f"depth noise {model!r} needs height-map demonstrations "
+                             f"(float32, 1 channel), got {hr.dtype} with {hr.shape[-1]} channels")
+        self.model, self.camera_height, self.max_height = model, Camera.height, MAX_HEIGHT
+        mpp = demos.frame.metres_per_px(0.0)  # window 0: the high-resolution image's pixel
+        self.band = np.stack([edge_band(h[..., 0], model, mpp) for h in hr])
+
+    def __call__(self, image_hr: torch.Tensor, idx: torch.Tensor,
+                 gen: torch.Generator) -> torch.Tensor:
+        from c3dm.sim.depth_noise import noise_with_band
+
+        seed = int(torch.randint(0, 2**62, (1,), generator=gen))
+        noisy = noise_with_band(image_hr[:, 0].numpy(), self.band[idx.numpy()],
+                                np.random.default_rng(seed), self.model,
+                                camera_height=self.camera_height, max_height=self.max_height)
+        return torch.from_numpy(noisy.astype(np.float32))[:, None]
 
 
 def train(policy: Policy, demos: DemoSet, steps: int, batch_size: int = 64, lr: float = 1e-4,

@@ -25,9 +25,9 @@ POLICY = "policy."  # a policy setting as an axis: ``policy.<setting>``
 # are dropped when another axis determines them (``noisy_samples`` follows ``constrain``).
 AXIS_PRIORITY = (
     "method", "constrain", "task", "task_form", "drift", "distractors", "eval_distractors",
-    "backend", "eval_backend", "physics", "observation", "eval_depth_noise", "demos", "timesteps",
-    "epochs", "eval_episodes", "batch_size", "lr", "encoder_width", "image_size", "schedule",
-    "profile", "zoom_ratio", "noisy_samples",
+    "backend", "eval_backend", "physics", "observation", "eval_depth_noise", "train_depth_noise",
+    "demos", "timesteps", "epochs", "eval_episodes", "batch_size", "lr", "encoder_width",
+    "image_size", "schedule", "profile", "zoom_ratio", "noisy_samples",
 )
 NOT_AXES = ("seed",)  # aggregated over, never an axis
 
@@ -105,6 +105,8 @@ def value_label(axis: str, v: Any) -> str:
         return method_name(v)
     if axis == "eval_depth_noise" and isinstance(v, str):
         return "exact depth" if v == "none" else f"{v} depth noise"
+    if axis == "train_depth_noise" and isinstance(v, str):
+        return "trained on exact depth" if v == "none" else f"trained with {v} depth noise"
     if isinstance(v, bool):
         return f"{axis} {'on' if v else 'off'}"
     if v is None:

@@ -254,7 +254,8 @@ def _model(r: dict, key: str, demos, cache: Cache, log: RunLog):
         per_epoch = steps_per_epoch(len(demos), r["batch_size"])
         epochs = r["epochs"]
         trainer = Trainer(policy, demos, epochs * per_epoch, r["batch_size"], r["lr"],
-                          r["seed"], epoch_steps=per_epoch)
+                          r["seed"], epoch_steps=per_epoch,
+                          depth_noise=r.get("train_depth_noise") or "none")
         ckpt = cache.partial("models", key) / "checkpoint.pt"
         rows: list[dict] = []
         if ckpt.exists() and cache.fresh(ckpt):

@@ -111,18 +111,37 @@ def add_noise(height: np.ndarray, rng: np.random.Generator, model: str, *,
     dtype are kept. ``max_height=None``: not clipped (below the table stays negative)."""
     if check_model(model) == "none":
         return height
-    m = MODELS[model]
-    h = np.asarray(height, np.float64)
-    flat = h[..., 0] if h.ndim == 3 else h
-    dist = camera_height - flat
+    flat = np.asarray(height)
+    flat = flat[..., 0] if flat.ndim == 3 else flat
+    band = edge_band(flat, model, metres_per_px)
+    noisy = noise_with_band(flat, band, rng, model, camera_height=camera_height,
+                            max_height=max_height)
+    out = noisy[..., None] if np.ndim(height) == 3 else noisy
+    return out.astype(np.asarray(height).dtype)
+
+
+def edge_band(height: np.ndarray, model: str, metres_per_px: float) -> np.ndarray:
+    """The pixels (H, W) of a clean map ``height`` (H, W) that the model's edge dropout may
+    lose: its depth edges widened by ``edge_band_m``."""
+    m = MODELS[check_model(model)]
+    return edge_mask(height, m.edge_step_m, int(round(m.edge_band_m / metres_per_px)))
+
+
+def noise_with_band(height: np.ndarray, band: np.ndarray, rng: np.random.Generator,
+                    model: str, *, camera_height: float = 1.0,
+                    max_height: float | None = 1.0) -> np.ndarray:
+    """Steps 1-3 of the module docstring on clean heights of any shape (..., H, W), given
+    their edge band (:func:`edge_band`, the same shape): float64. Used on one map by
+    :func:`add_noise` and on a batch of training maps, whose bands are computed once
+    (``c3dm.train``: ``train_depth_noise``)."""
+    m = MODELS[check_model(model)]
+    dist = camera_height - np.asarray(height, np.float64)
     dist = dist + rng.standard_normal(dist.shape) * (m.sigma_1m * dist**2)
-    band = edge_mask(flat, m.edge_step_m, int(round(m.edge_band_m / metres_per_px)))
     dist[band & (rng.random(dist.shape) < m.edge_dropout)] = camera_height - m.fill_m
     noisy = camera_height - np.round(dist / m.quantum_m) * m.quantum_m
     if max_height is not None:
         noisy = np.clip(noisy, 0.0, max_height)
-    out = noisy[..., None] if h.ndim == 3 else noisy
-    return out.astype(np.asarray(height).dtype)
+    return noisy
 
 
 def quantise(height: np.ndarray, model: str, camera_height: float = 1.0,

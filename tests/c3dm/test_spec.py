@@ -50,6 +50,9 @@ from c3dm.vocab import TASKS
     ({"observation": "depth", "eval_depth_noise": "kinect"}, "eval_depth_noise",
      "'none' or 'camera'"),
     ({"task": "synthetic", "eval_depth_noise": "none"}, "eval_depth_noise", "does not apply"),
+    ({"train_depth_noise": "camera"}, "train_depth_noise", "only when observation is 'depth'"),
+    ({"observation": "depth", "train_depth_noise": "gauss"}, "train_depth_noise",
+     "'none' or 'camera'"),
 ])
 def test_bad_specs_name_the_field_and_what_is_allowed(spec, path, words):
     with pytest.raises(SpecError) as err:
@@ -103,11 +106,13 @@ CHANGES = {
     "timesteps": 5, "demos": 12, "epochs": 7, "batch_size": 16, "lr": 3e-4,
     "noisy_samples": 4, "zoom_ratio": 0.3, "schedule": "cos2", "encoder_width": 32,
     "image_size": 96, "eval_episodes": 20, "seed": 9, "eval_split": "validation",
-    "eval_depth_noise": "camera", "task_form": "paper", "physics": "fast",
+    "eval_depth_noise": "camera", "train_depth_noise": "camera", "task_form": "paper",
+    "physics": "fast",
 }
 EVAL_ONLY = {"timesteps", "eval_backend", "eval_distractors", "eval_episodes", "eval_split",
              "eval_depth_noise", "profile"}
 FIELD_BASE = {"eval_depth_noise": {**BASE, "observation": "depth"},  # where they apply
+              "train_depth_noise": {**BASE, "observation": "depth"},
               "task_form": {"task": "kitting-part", "method": "c3dm"}}
 
 
@@ -309,6 +314,17 @@ def test_recorded_result_rows_keep_their_keys_with_the_depth_noise_field(monkeyp
         assert r["eval_depth_noise"] == row["spec"].get("eval_depth_noise", noise)  # or chosen
         assert r["eval_depth_noise"] == noise or row["spec"]["observation"] == "depth"
         assert run_key(r) == row["run_key"] and stage_keys(r) == row["stage_keys"]
+
+
+def test_train_depth_noise_is_a_training_field_that_keeps_earlier_keys_at_none():
+    depth = {"task": "kitting-part", "observation": "depth"}
+    r = resolve(depth)
+    assert r["train_depth_noise"] == "none" and resolve({})["train_depth_noise"] is None
+    old = {k: v for k, v in r.items() if k != "train_depth_noise"}  # as recorded before it
+    assert run_key(old) == run_key(r) and stage_keys(old) == stage_keys(r)
+    noisy = resolve({**depth, "train_depth_noise": "camera"})
+    assert stage_keys(noisy)["demos"] == stage_keys(r)["demos"]  # the same demonstrations
+    assert stage_keys(noisy)["model"] != stage_keys(r)["model"]
 
 
 def test_a_depth_noise_axis_collapses_for_rgb_runs():
