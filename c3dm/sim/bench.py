@@ -4,8 +4,10 @@ Variants run side by side in one process: each of ``rounds`` rounds runs the sam
 (``seed .. seed + episodes - 1``) once per variant, in turn, so a noisy machine slows them
 alike; a variant's figure is the median over rounds of its episodes/s, and ``ratio`` is that
 median over the first variant's. A variant is a physics setting (``c3dm.sim.backend.PHYSICS``)
-and whether observations are rendered (``rendered``: every view, as ``c3dm demos`` records
-them; ``unrendered``: ``views=()``, what an oracle check needs).
+and whether observations are rendered (``rendered``: every view, as the demonstrations'
+recording and the evaluation render them, which skip the observation after the last step
+that no pipeline reads, ``observe_last=False``; ``unrendered``: ``views=()``, what an oracle
+check needs).
 """
 
 from __future__ import annotations
@@ -58,6 +60,7 @@ def bench_one(
             hr_factor=hr_factor,
             physics=ph,
             views=RENDERS[rd],
+            observe_last=False,
         )
         for ph, rd in variants
     }

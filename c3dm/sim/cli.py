@@ -362,8 +362,8 @@ def register(commands, bench) -> None:
         "--render",
         action="append",
         metavar="R[,R]",
-        help="rendered (default: every observation view, as demos record them) and/or "
-        "unrendered (views=(), as an oracle check runs)",
+        help="rendered (default: every observation view but the unread last one, as demos "
+        "and evaluation render them) and/or unrendered (views=(), as an oracle check runs)",
     )
     b.add_argument(
         "--rounds",
