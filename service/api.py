@@ -121,20 +121,20 @@ def insert_sweep(c, spec, runs: list[tuple[str, dict]], time_limit: float, now: 
             rows.append((run_id, sweep_id, key, dumps(resolved), "succeeded", 0, done["id"],
                          done["dir"], spec.max_attempts, time_limit,
                          dumps({"fraction": 1.0, "reused": True}), done["metrics"], now,
-                         None, now))
+                         None, now, spec.priority))
         else:
             rows.append((run_id, sweep_id, key, dumps(resolved), "queued", int(spec.force),
                          None, f"runs/{run_id}", spec.max_attempts, time_limit, None, None,
-                         now, now, None))
+                         now, now, None, spec.priority))
     c.execute("INSERT INTO sweeps (id, name, status, spec, report, idempotency_key, "
-              "request_hash, runs_total, runs_new, runs_reused, created_at, updated_at) "
-              "VALUES (?, ?, 'queued', ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+              "request_hash, runs_total, runs_new, runs_reused, created_at, updated_at, "
+              "priority) VALUES (?, ?, 'queued', ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
               (sweep_id, spec.name, dumps(spec.model_dump()), dumps(spec.report.model_dump()),
-               idem, digest, len(rows), len(rows) - reused, reused, now, now))
+               idem, digest, len(rows), len(rows) - reused, reused, now, now, spec.priority))
     c.executemany("INSERT INTO runs (id, sweep_id, key, spec, status, force, reused_from, "
                   "dir, max_attempts, time_limit_s, progress, metrics, created_at, "
-                  "queued_at, finished_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, "
-                  "?, ?)", rows)
+                  "queued_at, finished_at, priority) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, "
+                  "?, ?, ?, ?, ?)", rows)
     refresh_sweep(c, sweep_id, now)
     return sweep_id
 
@@ -192,7 +192,8 @@ def sweep_view(app, sweep: dict) -> dict:
         eta = round(left * mean / lanes, 1)
     return {**_summary(sweep), "spec": sweep["spec"], "report": sweep["report"],
             "counts": counts, "progress": round(progress, 4), "eta_s": eta,
-            "updated_at": sweep["updated_at"], "runs_url": f"/sweeps/{sweep['id']}/runs"}
+            "updated_at": sweep["updated_at"], "priority": sweep["priority"],
+            "runs_url": f"/sweeps/{sweep['id']}/runs"}
 
 
 FRACTION = ("(CASE WHEN json_valid(progress) AND json_type(progress, '$.fraction') IN "
@@ -274,6 +275,25 @@ def retry_sweep(req):
                   "error = NULL, max_attempts = failures + ? WHERE sweep_id = ? AND status IN "
                   "('failed', 'cancelled')", (now, sweep["spec"]["max_attempts"], sweep["id"]))
         refresh_sweep(c, sweep["id"], now)
+    req.app.dispatcher.wake()
+    return get_sweep(req)
+
+
+def set_priority(req):
+    """The sweep's priority, for its runs queued now and any its retry re-queues."""
+    sweep = _sweep_or_404(req)
+    body = req.json()
+    value = body.get("priority") if isinstance(body, dict) else None
+    if (not isinstance(body, dict) or set(body) != {"priority"} or isinstance(value, bool)
+            or not isinstance(value, int) or not -100 <= value <= 100):
+        raise ApiError(422, "invalid_priority", 'send {"priority": N}, an integer from -100 '
+                       "to 100 (higher starts first)",
+                       [{"path": "priority", "message": f"got {json.dumps(body)[:80]}"}])
+    now = time.time()
+    with req.app.store.tx() as c:
+        c.execute("UPDATE sweeps SET priority = ?, updated_at = ? WHERE id = ?",
+                  (value, now, sweep["id"]))
+        c.execute("UPDATE runs SET priority = ? WHERE sweep_id = ?", (value, sweep["id"]))
     req.app.dispatcher.wake()
     return get_sweep(req)
 

@@ -1,5 +1,6 @@
-"""``c3dm serve``, ``c3dm sweep submit|status|cancel``, ``c3dm results export|import``,
-``c3dm schedule ...`` (:mod:`service.schedule_cli`), ``c3dm bench api`` and ``c3dm bench sweep``.
+"""``c3dm serve``, ``c3dm sweep submit|status|cancel|retry|priority``,
+``c3dm results export|import``, ``c3dm schedule ...`` (:mod:`service.schedule_cli`),
+``c3dm bench api`` and ``c3dm bench sweep``.
 
 Imports stay inside the handlers, so ``c3dm --help`` stays fast.
 """
@@ -119,6 +120,17 @@ def register(commands, bench) -> None:
     q.add_argument("id", help="a sweep's id (sw_...) or one run's (run_...)")
     common(q)
     q.set_defaults(handler=cmd_cancel)
+    q = sub.add_parser("retry", help="re-queue a sweep's failed and cancelled runs (at the back "
+                       "of its priority)")
+    q.add_argument("id", help="a sweep's id (sw_...)")
+    common(q)
+    q.set_defaults(handler=cmd_retry)
+    q = sub.add_parser("priority", help="set a sweep's queue priority: its queued runs start "
+                       "before those of lower priority (default 0)")
+    q.add_argument("id", help="a sweep's id (sw_...)")
+    q.add_argument("priority", type=int, help="an integer from -100 to 100; higher starts first")
+    common(q)
+    q.set_defaults(handler=cmd_priority)
 
     res = commands.add_parser("results", help="export and import result rows (JSON lines)",
                               description=RESULTS_HELP,
@@ -371,6 +383,18 @@ def cmd_cancel(args) -> int:
         return 0
     s = _call(_client(args).post, f"/sweeps/{args.id}/cancel")
     print(json.dumps(s) if args.json else _line(s))
+    return 0
+
+
+def cmd_retry(args) -> int:
+    s = _call(_client(args).post, f"/sweeps/{args.id}/retry")
+    print(json.dumps(s) if args.json else _line(s))
+    return 0
+
+
+def cmd_priority(args) -> int:
+    s = _call(_client(args).post, f"/sweeps/{args.id}/priority", {"priority": args.priority})
+    print(json.dumps(s) if args.json else f"{_line(s)}; priority {s['priority']}")
     return 0
 
 

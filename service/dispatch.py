@@ -325,8 +325,8 @@ class Dispatcher:
         marks = ",".join("?" * len(running_keys))
         waiting = f" AND (force = 1 OR key NOT IN ({marks}))" if running_keys else ""
         queued = self.store.all("SELECT id, key, force, spec, dir, sweep_id, created_at FROM "
-                                f"runs WHERE status = 'queued'{waiting} ORDER BY queued_at, seq "
-                                "LIMIT ?",
+                                f"runs WHERE status = 'queued'{waiting} ORDER BY priority "
+                                "DESC, queued_at, seq LIMIT ?",
                                 (*running_keys, free + 50))
         for run in queued:
             if free <= 0:

@@ -132,7 +132,8 @@ def _schemas() -> dict:
                        "counts": counts, "progress": {"type": "number", "minimum": 0,
                                                       "maximum": 1},
                        "eta_s": NUM_OR_NULL, "updated_at": {"type": "number"},
-                       "runs_url": {"type": "string"}}),
+                       "priority": PRIORITY, "runs_url": {"type": "string"}}),
+        "Priority": {**_obj({"priority": PRIORITY}), "additionalProperties": False},
         "SweepList": _obj({"items": {"type": "array", "items": _ref("SweepCreated")},
                            "next_cursor": {"type": ["string", "null"]}}),
         "RunSummary": _obj(run),
@@ -211,7 +212,9 @@ ID = {"type": "string", "pattern": "^[A-Za-z0-9_-]{1,64}$"}
 # '/' in it as %2F, which names no file), not '.' or '..'; nested files are reached with
 # literal '/' between segments, which one OpenAPI path parameter cannot say
 FILE_NAME = {"type": "string", "pattern": "^(?!\\.\\.?$)[^/\\\\\\x00]+$"}
+PRIORITY = {"type": "integer", "minimum": -100, "maximum": 100}
 EXAMPLES = {  # request bodies for the examples phase of a fuzzer, and for readers
+    "Priority": {"priority": 10},
     "SweepSpec": {"name": "demos-x-seeds", "base": {"task": "synthetic", "epochs": 5,
                                                     "demos": 4, "image_size": 32},
                   "grid": {"demos": [4, 8]}, "seeds": [0, 1],
@@ -227,6 +230,7 @@ LINKS = {  # for stateful testing: what a created sweep leads to
         "ListRuns": ("list_runs", {"id": "$response.body#/id"}),
         "CancelSweep": ("cancel_sweep", {"id": "$response.body#/id"}),
         "RetrySweep": ("retry_sweep", {"id": "$response.body#/id"}),
+        "SetPriority": ("set_priority", {"id": "$response.body#/id"}),
         "SweepReport": ("sweep_report", {"id": "$response.body#/id"}),
     },
     ("GET", "/sweeps/{id}/runs"): {

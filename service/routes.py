@@ -109,6 +109,10 @@ ROUTES: tuple[Route, ...] = (
     Route("POST", "/sweeps/{id}/retry", api.retry_sweep,
           "re-queue the sweep's failed and cancelled runs", auth=True,
           responses={200: "Sweep", **WRITE_ERR}),
+    Route("POST", "/sweeps/{id}/priority", api.set_priority,
+          "set the sweep's queue priority (-100 to 100; higher starts first, equal ones in "
+          "the order queued)", auth=True, body="Priority",
+          responses={200: "Sweep", **WRITE_ERR}),
     Route("GET", "/sweeps/{id}/runs", api.list_runs, "a sweep's runs, paginated",
           query=(STATUS_Q, LIMIT_Q, CURSOR_Q), responses={200: "RunList", **ERR}),
     Route("GET", "/sweeps/{id}/rows", results.sweep_rows,

@@ -193,6 +193,14 @@ CREATE INDEX webhook_due ON webhook_deliveries(status, next_at);
     ("runs of a sweep in order", """
 CREATE INDEX runs_sweep_seq ON runs(sweep_id, seq);
 """),
+    # 6: queue order (SweepSpec.priority, POST /sweeps/{id}/priority): higher first, then
+    # the order queued; a run keeps its sweep's priority through retries
+    ("sweep priority", """
+ALTER TABLE sweeps ADD COLUMN priority INTEGER NOT NULL DEFAULT 0;
+ALTER TABLE runs ADD COLUMN priority INTEGER NOT NULL DEFAULT 0;
+DROP INDEX runs_queue;
+CREATE INDEX runs_queue ON runs(status, priority DESC, queued_at, seq);
+"""),
 ]
 
 CACHE_ENTRIES = 256  # per reader thread (Store.cached): keep the values small

@@ -61,6 +61,9 @@ class SweepSpec(BaseModel):
     force: bool = False
     max_attempts: int = Field(2, ge=1, le=10)
     time_limit_s: float | None = Field(None, gt=0, le=7 * 86400)
+    priority: int = Field(0, ge=-100, le=100, description="queue order: queued runs of a "
+                          "higher priority start first, equal ones in the order queued; "
+                          "POST /sweeps/{id}/priority changes it later")
 
 
 def _settings() -> set[str]:

@@ -32,6 +32,10 @@ BAD = [
     ("unknown run log", "GET", "/runs/run_0/log", None, {}, 404, "id"),
     ("cancel unknown sweep", "POST", "/sweeps/sw_0/cancel", {}, {}, 404, "id"),
     ("retry unknown sweep", "POST", "/sweeps/sw_0/retry", {}, {}, 404, "id"),
+    ("priority of unknown sweep", "POST", "/sweeps/sw_0/priority", {"priority": 1}, {}, 404,
+     "id"),
+    ("priority out of range", "POST", "/sweeps", _with(priority=101), {}, 422, "priority"),
+    ("priority not an int", "POST", "/sweeps", _with(priority=1.5), {}, 422, "priority"),
     ("wrong method DELETE", "DELETE", "/sweeps", None, {}, 405, "(method)"),
     ("wrong method PUT", "PUT", "/sweeps/sw_0", b"{}", J, 405, "(method)"),
     ("GET on cancel", "GET", "/sweeps/sw_0/cancel", None, {}, 405, "(method)"),
@@ -183,6 +187,31 @@ def test_create_get_list_and_paginate(api):
     s = call(api.base, "POST", f"/sweeps/{created['id']}/retry", {})[2]
     assert s["status"] == "queued" and s["counts"]["queued"] == 4
     call(api.base, "POST", f"/sweeps/{created['id']}/cancel", {})
+
+
+@pytest.mark.parametrize("body", [{}, {"priority": 101}, {"priority": "5"}, {"priority": True},
+                                  {"priority": 1.0}, {"priority": 1, "x": 2}, [1], None])
+def test_priority_refuses_anything_but_an_integer_in_range(api, body):
+    sweep = call(api.base, "POST", "/sweeps", _with(name="prio-bad"))[2]
+    raw = b"" if body is None else json.dumps(body).encode()
+    status, _, err = call(api.base, "POST", f"/sweeps/{sweep['id']}/priority", None, J, raw=raw)
+    assert status in (400, 422) and err["error"]["details"][0]["path"] in ("priority", "(body)")
+    assert call(api.base, "GET", f"/sweeps/{sweep['id']}")[2]["priority"] == 0  # unchanged
+    call(api.base, "POST", f"/sweeps/{sweep['id']}/cancel", {})
+
+
+def test_priority_is_posted_changed_and_kept_by_its_runs(api):
+    sweep = call(api.base, "POST", "/sweeps", _with(name="prio", priority=-3))[2]
+    assert call(api.base, "GET", f"/sweeps/{sweep['id']}")[2]["priority"] == -3
+    status, _, s = call(api.base, "POST", f"/sweeps/{sweep['id']}/priority", {"priority": 7})
+    assert status == 200 and s["priority"] == 7 and s["counts"]["queued"] == 4
+    rows = api.store.all("SELECT priority FROM runs WHERE sweep_id = ?", (sweep["id"],))
+    assert [r["priority"] for r in rows] == [7] * 4
+    call(api.base, "POST", f"/sweeps/{sweep['id']}/cancel", {})
+    call(api.base, "POST", f"/sweeps/{sweep['id']}/retry", {})  # re-queued, still first
+    rows = api.store.all("SELECT priority, status FROM runs WHERE sweep_id = ?", (sweep["id"],))
+    assert {(r["priority"], r["status"]) for r in rows} == {(7, "queued")}
+    call(api.base, "POST", f"/sweeps/{sweep['id']}/cancel", {})
 
 
 def test_idempotent_post(api):

@@ -254,3 +254,26 @@ def test_one_run_cancelled_the_sweep_goes_on(server):
     srv.post(f"/sweeps/{sweep['id']}/cancel", expect=200)
     wait_for(lambda: not same_process(nxt["pid"], nxt["proc_start"]), 5, 0.05,
              "the last worker to die")
+
+
+def test_a_sweep_of_higher_priority_starts_before_the_runs_queued_ahead_of_it(server):
+    """One worker: while the first run trains, a later sweep posted at priority 5 and one
+    raised to 9 afterwards (``c3dm sweep priority``) start before the first sweep's other
+    runs, the higher first; equal priorities keep the order queued."""
+    srv = server(workers=1)
+    _, _, first = srv.post("/sweeps", _sweep("first", epochs=25, grid={"demos": [4, 5, 6]}),
+                           expect=201)
+    head = srv.runs(first["id"])[0]
+    wait_for(lambda: _running_attempt(srv, head["id"]), 90, 0.05, "training")
+    _, _, urgent = srv.post("/sweeps", _sweep("urgent", grid={"demos": [7]}, priority=5),
+                            expect=201)
+    _, _, later = srv.post("/sweeps", _sweep("later", grid={"demos": [8]}), expect=201)
+    out = subprocess.run([sys.executable, "-m", "c3dm_cli", "sweep", "priority", later["id"],
+                          "9", "--server", srv.base], capture_output=True, text=True,
+                         env={**os.environ, **srv.env}, timeout=60)
+    assert out.returncode == 0 and "priority 9" in out.stdout, out.stderr
+    for sweep in (first, urgent, later):
+        srv.wait_sweep(sweep["id"], 240)
+    started = {r["spec"]["demos"]: srv.get(f"/runs/{r['id']}")["attempt_list"][0]["started_at"]
+               for s in (first, urgent, later) for r in srv.runs(s["id"])}
+    assert sorted(started, key=started.get) == [4, 8, 7, 5, 6]
