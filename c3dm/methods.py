@@ -32,6 +32,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 METHOD_PATH_ENV = "C3DM_METHOD_PATH"
 KEYLESS = "keyless_default"  # a setting's marker: see PolicySettings.keyless_defaults
+INFERENCE = "inference_only"  # a setting's marker: see PolicySettings.inference_settings
 _REGISTRY: dict[str, Method] = {}
 _LOADED: set[str] = set()
 _SCANNED: set[str] = set()  # the C3DM_METHOD_PATH values already discovered
@@ -67,6 +68,15 @@ class PolicySettings(BaseModel):
         results keep their keys (:func:`c3dm.spec.run_key`)."""
         return {name: f.default for name, f in cls.model_fields.items()
                 if (f.json_schema_extra or {}).get(KEYLESS)}
+
+    @classmethod
+    def inference_settings(cls) -> frozenset[str]:
+        """Settings only ``predict`` reads (marked ``json_schema_extra={INFERENCE: True}``):
+        the trained model's key leaves them out, so a sweep over them trains once, like an
+        evaluation-only run field; a model reused from the cache is evaluated with the run's
+        values (:meth:`c3dm.policies.base.Policy.set_inference`)."""
+        return frozenset(name for name, f in cls.model_fields.items()
+                         if (f.json_schema_extra or {}).get(INFERENCE))
 
     @property
     def widths(self) -> tuple[int, ...]:

@@ -365,8 +365,10 @@ def _hash(kind: str, obj: dict) -> str:
         fields["method_version"] = m.version
         if isinstance(fields.get("policy"), dict):
             keyless = m.settings.keyless_defaults()
+            # the model does not depend on inference-only settings (IBC's search): left out
+            drop = m.settings.inference_settings() if kind == "model" else frozenset()
             fields["policy"] = {k: v for k, v in fields["policy"].items()
-                                if k not in keyless or v != keyless[k]}
+                                if (k not in keyless or v != keyless[k]) and k not in drop}
     payload = canonical_json({"kind": kind, "version": SPEC_VERSION, "fields": fields})
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 

@@ -292,6 +292,7 @@ def _model(r: dict, key: str, demos, cache: Cache, log: RunLog):
         log.line(f"model {key} reused from the cache")
     info = json.loads((entry / "train.json").read_text())
     policy = load_policy(entry / "model.pt")
+    policy.set_inference(policy_settings(r))  # the run's own search settings (IBC's DFO)
     if not math.isfinite(info["loss_last"]):
         raise Diverged(f"training diverged: final loss {info['loss_last']}")
     return policy, info, reused, entry

@@ -101,6 +101,14 @@ class Policy(RotationAugment, nn.Module):
     def action_from_latent(self, z: torch.Tensor) -> torch.Tensor:
         return self.codec.action_from_latent(z)
 
+    def set_inference(self, settings: dict) -> None:
+        """Take the inference-only settings (``PolicySettings.inference_settings``) of
+        ``settings``: a model trained by one run, evaluated with another run's search."""
+        names = type(self.cfg).inference_settings()
+        update = {k: v for k, v in settings.items() if k in names}
+        if update:
+            self.cfg = self.cfg.model_copy(update=update)
+
     # --- normalisation -------------------------------------------------------------------
     def set_image_stats(self, demos: DemoSet) -> None:
         """Per-channel mean and std of the training images, kept in the checkpoint."""

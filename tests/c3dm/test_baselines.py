@@ -78,3 +78,23 @@ def test_transporter_place_finds_the_rotated_crop(demos, stride):
     assert k == k_true
     expect = frame.world_to_pixel(place_w)
     assert abs(col - expect[0]) <= stride and abs(row - expect[1]) <= stride
+
+
+def test_ibc_search_settings_are_inference_only_and_predict_reads_the_new_ones(demos):
+    """``set_inference`` (what a run reusing a cached model does) changes what ``predict``
+    searches: with one candidate and no resampling the answer is the generator's first
+    uniform draw; settings that shape training (``negatives``) are never taken."""
+    from c3dm.methods import method
+
+    assert method("ibc").settings.inference_settings() == {"samples", "iters", "noise0",
+                                                          "shrink"}
+    torch.manual_seed(0)
+    policy = make_policy("ibc", demos.space, demos.frame, 3, {**TINY, "samples": 64})
+    policy.set_inference({"samples": 1, "iters": 0, "negatives": 3, "hidden": 8})
+    assert (policy.cfg.samples, policy.cfg.iters, policy.cfg.negatives) == (1, 0, 256)
+    obs = {"image": demos.image[:2], "image_hr": demos.image_hr[:2]}
+    action, _ = policy.predict(obs, generator=torch.Generator().manual_seed(5))
+    g = torch.Generator().manual_seed(5)
+    first = (torch.rand(2, 1, policy.action_dim, generator=g) * 2 - 1) * policy.latent_active
+    want = policy.to_world(policy.action_from_latent(first[:, 0]))
+    np.testing.assert_allclose(action, want, atol=1e-6)

@@ -327,6 +327,16 @@ def test_train_depth_noise_is_a_training_field_that_keeps_earlier_keys_at_none()
     assert stage_keys(noisy)["model"] != stage_keys(r)["model"]
 
 
+def test_inference_only_settings_share_the_model_and_not_the_evaluation():
+    """IBC's search settings change what is evaluated, not what is trained."""
+    a = resolve({"method": "ibc", "policy": {"samples": 256}})
+    b = resolve({"method": "ibc", "policy": {"samples": 4096, "iters": 5, "shrink": 0.3}})
+    c = resolve({"method": "ibc", "policy": {"negatives": 64}})
+    assert stage_keys(a)["model"] == stage_keys(b)["model"] != stage_keys(c)["model"]
+    assert stage_keys(a)["eval"] != stage_keys(b)["eval"] and run_key(a) != run_key(b)
+    assert all(not method(m).settings.inference_settings() for m in methods() if m != "ibc")
+
+
 def test_a_depth_noise_axis_collapses_for_rgb_runs():
     rgb = [resolve(drop_inapplicable({"observation": "rgb", "eval_depth_noise": v}))
            for v in ("none", "camera")]

@@ -163,3 +163,19 @@ def test_bad_spec_is_one_line_naming_the_field(tmp_path):
                        check=False)
     assert proc.returncode == 2 and "constrain" in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "bad").exists()
+
+
+def test_an_inference_only_setting_reuses_the_model_and_evaluates_with_its_value(tmp_path):
+    """IBC's search (``samples``, ``iters``, ...) is inference-only: a run that changes only
+    it trains nothing, and its evaluation runs with its own value, not the trainer's."""
+    ibc = {**{k: v for k, v in TINY.items() if k != "timesteps"}, "method": "ibc",
+           "policy": {"samples": 16, "negatives": 8}}
+    c3dm_run(tmp_path, ibc, "a")
+    _, events = c3dm_run(tmp_path, {**ibc, "policy": {"samples": 64, "iters": 1,
+                                                     "negatives": 8}}, "b")
+    a, b = (json.loads((tmp_path / d / "metrics.json").read_text()) for d in "ab")
+    assert stage_status(events, "train") == ["cached"] and b["model_reused"]
+    assert a["cache_keys"]["model"] == b["cache_keys"]["model"]
+    assert a["cache_keys"]["eval"] != b["cache_keys"]["eval"] and not b["evaluation_reused"]
+    spec = json.loads((tmp_path / "b" / "spec.json").read_text())
+    assert (spec["policy"]["samples"], spec["policy"]["iters"]) == (64, 1)

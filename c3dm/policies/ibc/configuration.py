@@ -4,17 +4,24 @@ from __future__ import annotations
 
 from pydantic import Field
 
-from c3dm.methods import Method, PolicySettings, register
+from c3dm.methods import INFERENCE, Method, PolicySettings, register
+
+DFO = {INFERENCE: True}  # the search's settings: evaluation only, the trained model is the same
 
 
 class IBCSettings(PolicySettings):
     negatives: int = Field(256, ge=1, le=65536, description="uniform counter-examples per "
                            "demonstration")
-    samples: int = Field(1024, ge=1, le=65536, description="DFO candidates at inference")
-    iters: int = Field(3, ge=0, le=100, description="DFO resampling rounds")
-    noise0: float = Field(0.33, ge=0, le=10, description="DFO's first perturbation scale")
-    shrink: float = Field(0.5, gt=0, le=1, description="DFO's scale factor per round")
-    temperature: float = Field(1.0, gt=0, le=1000)
+    samples: int = Field(1024, ge=1, le=65536, description="DFO candidates at inference",
+                         json_schema_extra=DFO)
+    iters: int = Field(3, ge=0, le=100, description="DFO resampling rounds",
+                       json_schema_extra=DFO)
+    noise0: float = Field(0.33, ge=0, le=10, description="DFO's first perturbation scale",
+                          json_schema_extra=DFO)
+    shrink: float = Field(0.5, gt=0, le=1, description="DFO's scale factor per round",
+                          json_schema_extra=DFO)
+    temperature: float = Field(1.0, gt=0, le=1000, description="of the energies' softmax, "
+                               "in training and in the search")
 
 
 METHOD = register(Method(
