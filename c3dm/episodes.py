@@ -63,7 +63,9 @@ def record_demos(task: str, n: int, seed0: int, out: str | Path, *, backend: str
 
     env = make_episodes(task, backend=backend, image_size=image_size, distractors=distractors,
                         form=form, physics=physics, observe_last=False)
-    return record(task, backend or "none", n, seed0, out, image_size=image_size,
+    info = task_info(task)  # the backend the episodes ran on, also when left to the default
+    name = backend or (info.backends[0] if info.simulated else "none")
+    return record(task, name, n, seed0, out, image_size=image_size,
                   progress=progress, env=env)
 
 

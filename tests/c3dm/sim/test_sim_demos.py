@@ -67,3 +67,13 @@ def test_record_and_read(tmp_path):
     assert ds.meta["task"] == "place-red-in-green" and ds.meta["episode_seeds"] == [5, 6]
     assert ds.meta["options"] == {"distractors": "unseen"}
     assert np.all(ds.space.wrap(ds.action) == ds.action)
+
+
+def test_the_library_recorder_names_the_default_backend_it_ran_on(tmp_path):
+    """``c3dm.episodes.record_demos`` without a backend runs the task's first one and says so
+    in the summary and in the file (it used to say ``none``)."""
+    from c3dm.episodes import record_demos as record
+
+    summary = record("place-red-in-green", 1, 0, tmp_path / "d.mcap", image_size=16)
+    assert summary["backend"] == "pybullet"
+    assert read_demos(tmp_path / "d.mcap").meta["backend"] == "pybullet"
