@@ -75,10 +75,16 @@ def line_plot(rows: Sequence[dict], lay: Layout | None = None, grid: dict | None
     if unit(lay.metric) == "%":
         ax.set_ylim(-2, 102)
     ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize="small")
+    _legend(ax)
     ax.set_title(title or f"{_metric_title(lay.metric)} against {lay.x} (bands: 95 % interval)",
                  fontsize="medium")
     return fig
+
+
+def _legend(ax) -> None:
+    """Beside the axes, not over them: with many bars or lines "best" covers some."""
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0,
+              fontsize="small")
 
 
 def _spread(rows, axis) -> float:
@@ -127,7 +133,7 @@ def bar_plot(rows: Sequence[dict], lay: Layout | None = None, grid: dict | None 
     if unit(lay.metric) == "%":
         ax.set_ylim(0, 102)
     ax.grid(axis="y", alpha=0.3)
-    ax.legend(loc="best", fontsize="small")
+    _legend(ax)
     better = "higher" if higher_is_better(lay.metric) else "lower"
     ax.set_title(title or f"{_metric_title(lay.metric)} ({better} is better; bars: 95 % "
                           "interval)", fontsize="medium")
