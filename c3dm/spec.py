@@ -31,8 +31,9 @@ and ``eval_split`` only change the evaluation: a sweep over them trains once per
 (:data:`c3dm.vocab.DEPTH_NOISE`; ``none``, the default, or ``camera``,
 :mod:`c3dm.sim.depth_noise`); it applies only when ``observation`` is ``depth`` (null
 otherwise, and an explicit value is an error). ``train_depth_noise``: the same models drawn
-afresh on every training batch's height maps (domain randomisation, ``c3dm.train``), so it is
-in the model's key; ``none`` is the default and, like every field added later, left out of keys.
+afresh on every training batch's height maps (domain randomisation, ``c3dm.train``;
+``MODEL-mix`` noises each sample with probability 1/2 and leaves the rest exact), so it is in
+the model's key; ``none`` is the default and, like every field added later, left out of keys.
 
 **Fields added later keep old keys** (:data:`KEYLESS_FIELDS`): a field introduced after
 results were recorded, at the default that computes what was computed before it existed (or
@@ -65,7 +66,16 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from c3dm.methods import Method, method, method_fields, methods
-from c3dm.vocab import BACKENDS, DEPTH_NOISE, DISTRACTOR_SETS, FORMS, OBSERVATIONS, PHYSICS, TASKS
+from c3dm.vocab import (
+    BACKENDS,
+    DEPTH_NOISE,
+    DISTRACTOR_SETS,
+    FORMS,
+    OBSERVATIONS,
+    PHYSICS,
+    TASKS,
+    TRAIN_DEPTH_NOISE,
+)
 
 SPEC_VERSION = 2  # part of every key: bump when a stage's output changes meaning
 
@@ -131,9 +141,10 @@ class RunSpec(BaseModel):
         None, description="depth-sensor noise on the evaluation's observations (depth "
         "observations only): none (default) or camera (Gaussian, edge dropout, 1 mm "
         "quantisation; docs/tasks.md)")
-    train_depth_noise: Literal[DEPTH_NOISE] | None = Field(  # type: ignore[valid-type]
+    train_depth_noise: Literal[TRAIN_DEPTH_NOISE] | None = Field(  # type: ignore[valid-type]
         None, description="the same noise model drawn afresh on every training batch's height "
-        "maps (depth observations only): none (default) or camera; docs/tasks.md")
+        "maps (depth observations only): none (default), camera, or camera-mix (each sample "
+        "noised with probability 1/2, the rest exact); docs/tasks.md")
     constrain: Literal["zoom", "mask"] | None = None
     drift: bool | None = None
     timesteps: int | None = Field(None, ge=1, le=1000)

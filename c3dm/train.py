@@ -141,6 +141,10 @@ class DepthAugment:
     come from a numpy generator seeded from the trainer's torch generator, so a run restored
     from its checkpoint continues with the same noise. Policies see only ``image_hr`` in
     training (their whole view is resampled from it), so no low-resolution map is needed.
+
+    ``MODEL-mix`` (e.g. ``camera-mix``): each sample of a batch is noised with probability 1/2,
+    drawn from the same generator, and the rest are left exact, so the policy keeps seeing the
+    clean domain (trained on noise alone it fails on exact maps: docs/results/2026-12-18-sim-gap).
     """
 
     def __init__(self, demos: DemoSet, model: str):
@@ -152,19 +156,26 @@ class DepthAugment:
         if hr.shape[-1] != 1 or hr.dtype != np.float32:
             raise ValueError(f"depth noise {model!r} needs height-map demonstrations "
                              f"(float32, 1 channel), got {hr.dtype} with {hr.shape[-1]} channels")
-        self.model, self.camera_height, self.max_height = model, Camera.height, MAX_HEIGHT
+        self.mix = model.endswith("-mix")
+        self.model = model.removesuffix("-mix")
+        self.camera_height, self.max_height = Camera.height, MAX_HEIGHT
         mpp = demos.frame.metres_per_px(0.0)  # window 0: the high-resolution image's pixel
-        self.band = np.stack([edge_band(h[..., 0], model, mpp) for h in hr])
+        self.band = np.stack([edge_band(h[..., 0], self.model, mpp) for h in hr])
 
     def __call__(self, image_hr: torch.Tensor, idx: torch.Tensor,
                  gen: torch.Generator) -> torch.Tensor:
         from c3dm.sim.depth_noise import noise_with_band
 
         seed = int(torch.randint(0, 2**62, (1,), generator=gen))
-        noisy = noise_with_band(image_hr[:, 0].numpy(), self.band[idx.numpy()],
-                                np.random.default_rng(seed), self.model,
-                                camera_height=self.camera_height, max_height=self.max_height)
-        return torch.from_numpy(noisy.astype(np.float32))[:, None]
+        rng = np.random.default_rng(seed)
+        clean = image_hr[:, 0].numpy()
+        noisy = noise_with_band(clean, self.band[idx.numpy()], rng, self.model,
+                                camera_height=self.camera_height,
+                                max_height=self.max_height).astype(np.float32)
+        if self.mix:
+            keep = rng.random(len(noisy)) < 0.5  # these samples stay exact
+            noisy[keep] = clean[keep]
+        return torch.from_numpy(noisy)[:, None]
 
 
 def train(policy: Policy, demos: DemoSet, steps: int, batch_size: int = 64, lr: float = 1e-4,

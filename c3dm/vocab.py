@@ -25,6 +25,9 @@ OBSERVATIONS = ("rgb", "depth")
 DISTRACTOR_SETS = ("seen", "unseen", "mix", "none")  # mix: half the distractors unseen
 # depth-sensor noise models of the evaluation (c3dm.sim.depth_noise); "none": exact maps
 DEPTH_NOISE = ("none", "camera")
+# the training side (c3dm.train.DepthAugment): a model, or MODEL-mix (each sample of a batch
+# noised with probability 1/2, the rest exact: randomisation that keeps the clean domain)
+TRAIN_DEPTH_NOISE = DEPTH_NOISE + tuple(f"{m}-mix" for m in DEPTH_NOISE[1:])
 SPLITS = ("train", "validation", "test")
 PHYSICS = ("reference", "fast")  # simulator physics settings (c3dm.sim.backend); first: default
 FORMS = ("strict", "paper")  # a precision task's forms (TaskInfo.forms); the first is the default

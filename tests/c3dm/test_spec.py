@@ -52,7 +52,7 @@ from c3dm.vocab import TASKS
     ({"task": "synthetic", "eval_depth_noise": "none"}, "eval_depth_noise", "does not apply"),
     ({"train_depth_noise": "camera"}, "train_depth_noise", "only when observation is 'depth'"),
     ({"observation": "depth", "train_depth_noise": "gauss"}, "train_depth_noise",
-     "'none' or 'camera'"),
+     "'none', 'camera' or 'camera-mix'"),
 ])
 def test_bad_specs_name_the_field_and_what_is_allowed(spec, path, words):
     with pytest.raises(SpecError) as err:
@@ -325,6 +325,9 @@ def test_train_depth_noise_is_a_training_field_that_keeps_earlier_keys_at_none()
     noisy = resolve({**depth, "train_depth_noise": "camera"})
     assert stage_keys(noisy)["demos"] == stage_keys(r)["demos"]  # the same demonstrations
     assert stage_keys(noisy)["model"] != stage_keys(r)["model"]
+    mix = resolve({**depth, "train_depth_noise": "camera-mix"})
+    assert stage_keys(mix)["demos"] == stage_keys(r)["demos"]
+    assert len({stage_keys(x)["model"] for x in (r, noisy, mix)}) == 3
 
 
 def test_inference_only_settings_share_the_model_and_not_the_evaluation():

@@ -50,6 +50,22 @@ def test_each_batch_gets_a_fresh_draw_of_the_evaluation_noise(depth_demos):
     np.testing.assert_array_equal(aug.band[0], edge_band(clean[0, 0].numpy(), "camera", mpp))
 
 
+def test_the_mix_leaves_about_half_of_the_samples_exact_and_noises_the_rest(depth_demos):
+    idx = torch.tensor([0, 1] * 20)
+    clean = DemoTensors(depth_demos).batch(idx)["image_hr"]
+    gen = torch.Generator().manual_seed(5)
+    state = gen.get_state()
+    mixed = DepthAugment(depth_demos, "camera-mix")(clean, idx, gen)
+    exact = [bool(torch.equal(m, c)) for m, c in zip(mixed, clean, strict=True)]
+    assert 8 <= sum(exact) <= 32  # 40 samples at 1/2 (binomial, seeded)
+    gen.set_state(state)  # the noised ones are the plain model's draws, sample for sample
+    full = DepthAugment(depth_demos, "camera")(clean, idx, gen)
+    for m, f, e in zip(mixed, full, exact, strict=True):
+        assert torch.equal(m, f) != e
+    np.testing.assert_array_equal(DepthAugment(depth_demos, "camera-mix").band,
+                                  DepthAugment(depth_demos, "camera").band)
+
+
 def test_training_with_noise_is_reproducible_and_differs_from_clean(depth_demos):
     def losses(noise: str) -> list[float]:
         torch.manual_seed(0)
