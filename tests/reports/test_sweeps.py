@@ -76,7 +76,7 @@ def test_a_sweep_of_includes_only_runs_exactly_its_includes():
                                            ("budgets-baselines", 33),
                                            ("sample-efficiency-study", 34),
                                            ("timesteps-study", 30), ("drift-study", 10),
-                                           ("distractors-study", 30), ("sweeping-check", 4),
+                                           ("distractors-study", 30), ("sweeping-check", 6),
                                            ("c3dm-seed-check", 10), ("precision-study", 36),
                                            ("budgets-precision", 36),
                                            ("sim-gap-train-noise", 24)])
