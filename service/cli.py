@@ -146,6 +146,9 @@ def register(commands, bench) -> None:
                         "are on disk (and can be committed) as they come")
     q.add_argument("--every", type=float, default=30.0, metavar="S",
                    help="with --follow: seconds between polls (default 30)")
+    q.add_argument("--patience", type=float, default=FOLLOW_PATIENCE, metavar="S",
+                   help="with --follow: how long to keep retrying while the coordinator "
+                        "cannot be reached (a restart), in seconds (default 600)")
     common(q)
     q.set_defaults(handler=cmd_results_export)
     q = rsub.add_parser("import", help="load result rows into a coordinator (POST /results)")
@@ -314,6 +317,29 @@ def _call(fn, *a):
         raise UsageError(str(exc)) from None
 
 
+FOLLOW_PATIENCE = 600.0  # s a follower (submit --wait, export --follow) waits out a restart
+
+
+def _patient(fn, patience: float, *a):
+    """``fn(*a)``, retried while the coordinator cannot be reached (status 0: refused, reset,
+    timed out) for up to ``patience`` seconds, so a follower rides over a restart; every other
+    error, and the last unreachable one, ends it as a usage error."""
+    from service.client import ClientError
+
+    t0, said = time.monotonic(), False
+    while True:
+        try:
+            return fn(*a)
+        except ClientError as exc:
+            waited = time.monotonic() - t0
+            if exc.status != 0 or waited >= patience:
+                raise UsageError(str(exc)) from None
+            if not said:
+                print(f"{exc}; retrying for up to {patience:.0f} s", file=sys.stderr)
+                said = True
+            time.sleep(min(2.0, max(0.0, patience - waited)))
+
+
 def _line(s: dict) -> str:
     c = s.get("counts", {})
     counts = ", ".join(f"{k} {v}" for k, v in c.items() if v)
@@ -365,7 +391,7 @@ def _follow(client, sweep_id: str) -> dict:
             if s["status"] in ("succeeded", "failed", "cancelled"):
                 return s
             time.sleep(1.0)
-            s = _call(client.get, f"/sweeps/{sweep_id}")
+            s = _patient(client.get, FOLLOW_PATIENCE, f"/sweeps/{sweep_id}")
     finally:
         bar.close()
 
@@ -492,8 +518,8 @@ def _bench_text(r: dict) -> str:
     return "\n".join(lines)
 
 
-def _rows(client, sweep_id: str) -> bytes:
-    data = _call(client.get, f"/sweeps/{sweep_id}/rows")
+def _rows(client, sweep_id: str, patience: float = 0.0) -> bytes:
+    data = _patient(client.get, patience, f"/sweeps/{sweep_id}/rows")
     if not isinstance(data, bytes):
         raise UsageError(f"unexpected answer from the coordinator: {str(data)[:200]}")
     return data
@@ -516,6 +542,8 @@ def cmd_results_export(args) -> int:
         raise UsageError("--follow needs --out FILE (the file it keeps up to date)")
     if not args.every > 0:
         raise UsageError(f"--every must be > 0, got {args.every}")
+    if not args.patience >= 0:
+        raise UsageError(f"--patience must be >= 0, got {args.patience}")
     client = _client(args)
     if not args.out:
         data = _rows(client, args.id)
@@ -524,11 +552,12 @@ def cmd_results_export(args) -> int:
         _say_rows(data, args.id)
         return 0
     out, written = Path(args.out), -1
+    patience = args.patience if args.follow else 0.0
     while True:
-        sweep = _call(client.get, f"/sweeps/{args.id}")
+        sweep = _patient(client.get, patience, f"/sweeps/{args.id}")
         succeeded = sweep["counts"]["succeeded"]
         if succeeded != written:  # one more cell finished (or the first look)
-            data = _rows(client, args.id)
+            data = _rows(client, args.id, patience)
             _write_rows(out, data)
             _say_rows(data, args.id)
             written = succeeded

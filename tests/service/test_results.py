@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import contextlib
 import json
+import socket
 import sqlite3
 import subprocess
 import sys
+import time
 
 import pytest
 from svc_helpers import TINY, call
@@ -218,3 +220,30 @@ def test_export_follow_keeps_the_file_up_to_date_until_the_sweep_ends(server, tm
     assert list(out.parent.iterdir()) == [out]  # no temporary file left beside it
     bad = _cli("results", "export", sweep["id"], "--url", srv.base, "--follow", check=False)
     assert bad.returncode == 2 and b"--follow needs --out" in bad.stderr
+
+
+def test_export_follow_rides_over_a_coordinator_restart(server, tmp_path):
+    """A follower keeps retrying while the coordinator is down (``--patience``), then goes on;
+    with nothing listening past its patience it ends with the reason, not a traceback."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    srv = server(workers=0, args=("--port", str(port)))
+    _, _, sweep = srv.post("/sweeps", SWEEP, expect=201)
+    srv.post(f"/sweeps/{sweep['id']}/cancel", {}, expect=200)
+    srv.stop()
+    out = tmp_path / "rows.jsonl"
+    follow = subprocess.Popen([sys.executable, "-m", "c3dm_cli", "results", "export",
+                               sweep["id"], "--url", srv.base, "--out", str(out), "--follow",
+                               "--every", "0.2"], stderr=subprocess.PIPE)
+    time.sleep(2.0)
+    assert follow.poll() is None  # still waiting for the coordinator
+    server(workers=0, data_dir=srv.data_dir, args=("--port", str(port)))  # the restart
+    assert follow.wait(60) == 0
+    err = follow.stderr.read().decode()
+    assert "cannot reach the coordinator" in err and "retrying for up to 600 s" in err, err
+    assert out.exists() and read_rows(out.read_text()) == []  # cancelled before any run
+    gone = _cli("results", "export", sweep["id"], "--url", "http://127.0.0.1:9", "--out", out,
+                "--follow", "--patience", "1", check=False)
+    assert gone.returncode == 2 and b"cannot reach the coordinator" in gone.stderr
+    assert b"Traceback" not in gone.stderr
