@@ -309,12 +309,8 @@ def _client(args):
 
 
 def _call(fn, *a):
-    from service.client import ClientError
-
-    try:
-        return fn(*a)
-    except ClientError as exc:
-        raise UsageError(str(exc)) from None
+    """``fn(*a)``; a client error (unreachable coordinator included) ends as a usage error."""
+    return _patient(fn, 0.0, *a)
 
 
 FOLLOW_PATIENCE = 600.0  # s a follower (submit --wait, export --follow) waits out a restart
