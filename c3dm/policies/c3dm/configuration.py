@@ -73,7 +73,9 @@ METHOD = register(Method(
     # the paper's table: K = 1 noisy sample per image for zoom, 10 for the mask
     defaults=lambda s: {"noisy_samples": 10} if s.get("constrain") == "mask" else {},
     label=lambda s: "C3DM-Mask" if s.get("constrain") == "mask" else "C3DM",
-    golden_variants={"mask": {"constrain": "mask"}, "drift": {"drift": True},
+    golden_variants={"mask": {"constrain": "mask"},
+                     "mask-k3": {"constrain": "mask", "noisy_samples": 3},  # K copies
+                     "drift": {"drift": True},
                      "onehot": {"chain_input": "onehot"},
                      "feature-zoom": {"zoom_space": "features", "feature_size": 64},
                      # version 3's defaults: one noise draw, the yaw as an angle

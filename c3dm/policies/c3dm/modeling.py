@@ -81,14 +81,17 @@ class C3DMPolicy(Policy):
             return ctx.zoom_half(t, self.cfg.zoom_ratio)
         return ctx.mask_half(t, self.cfg.mask_floor)
 
-    def _context(self, image_hr, background, c, half, rot_grid):
-        """Constrained observation (B, C, S, S), normalised."""
+    def _context(self, image_hr, background, c, half, rot_grid, whole=None):
+        """Constrained observation (B, C, S, S), normalised. The mask cuts from ``whole``
+        (:meth:`whole_image` of ``image_hr``) where the caller has it already: an image's
+        whole view is the same at every step and for each of its K copies."""
         if self.cfg.constrain == "zoom":
             img = ctx.sample_window(image_hr, background, c, half, self.frame.size, rot_grid,
                                     self.cfg.supersample)
         else:
-            img = ctx.apply_mask(self.whole_image(image_hr, background, rot_grid), background, c,
-                                 half)
+            if whole is None:
+                whole = self.whole_image(image_hr, background, rot_grid)
+            img = ctx.apply_mask(whole, background, c, half)
         return self.normalise_image(img)
 
     def _with_chain(self, img, chain):
@@ -141,11 +144,16 @@ class C3DMPolicy(Policy):
         if features:  # one chain per image, its feature map shared by the image's K copies
             chain = torch.randint(0, len(CHAINS), (action.shape[0],), generator=generator)
             fmap = self._feature_map(image_hr, background, chain, rot)
+        # the mask cuts from the whole (rotated) image: resampled once per image, not per copy
+        mask = self.cfg.constrain == "mask"
+        whole = self.whole_image(image_hr, background, rot) if mask else None
         if k > 1:  # K copies of each image (at K = 1 no copy of the high-res batch)
             idx = torch.arange(action.shape[0]).repeat_interleave(k)
             action = action[idx]
             if features:
                 fmap, chain = fmap[idx], chain[idx]
+            elif whole is not None:
+                whole, background = whole[idx], background[idx]
             else:
                 image_hr, background = image_hr[idx], background[idx]
                 rot = None if rot is None else rot[idx]
@@ -166,7 +174,7 @@ class C3DMPolicy(Policy):
         if features:
             emb = self._feature_embed(fmap, c, half)
         else:
-            emb = self._embed(self._context(image_hr, background, c, half, rot), chain)
+            emb = self._embed(self._context(image_hr, background, c, half, rot, whole), chain)
         # noise_draws noisy poses per view: the window depends on a_0 and t, not on the
         # noise, so they share one encoder pass
         m = self.cfg.noise_draws
@@ -192,6 +200,7 @@ class C3DMPolicy(Policy):
         poses, trace = [], {}
         d = self.pose_dim
         cond = torch.zeros(b, d)
+        whole = self.whole_image(image_hr, background) if self.cfg.constrain == "mask" else None
         for k, name in enumerate(CHAINS):
             chain = torch.full((b,), k, dtype=torch.long)
             g = self.g_from_a[k]
@@ -209,7 +218,7 @@ class C3DMPolicy(Policy):
                 half = self._half(t)
                 c = ctx.window_centre(p, half)
                 if fmap is None:
-                    img = self._context(image_hr, background, c, half, None)
+                    img = self._context(image_hr, background, c, half, None, whole)
                     emb = self._embed(img, chain)
                 else:
                     emb = self._feature_embed(fmap, c, half)
