@@ -380,6 +380,11 @@ def _hash(kind: str, obj: dict) -> str:
             drop = m.settings.inference_settings() if kind == "model" else frozenset()
             fields["policy"] = {k: v for k, v in fields["policy"].items()
                                 if (k not in keyless or v != keyless[k]) and k not in drop}
+            # a preset is keyed by the values it sets (they are in the block), not by its name:
+            # a run with a task's preset and one giving the same values share their model. A
+            # retired preset's name stays in the keys it was recorded with.
+            if fields["policy"].get("preset") in m.presets:
+                fields["policy"]["preset"] = None
     payload = canonical_json({"kind": kind, "version": SPEC_VERSION, "fields": fields})
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 

@@ -38,7 +38,7 @@ from c3dm.vocab import TASKS
     ({"task": "sweeping-piles", "distractors": "unseen"}, "distractors", "does not apply"),
     ({"policy": {"yaw_noise": -1}}, "policy.yaw_noise", "greater than 0, got -1"),
     ({"policy": {"yaw_nosie": 3}}, "policy.yaw_nosie", "unknown setting of method 'c3dm'"),
-    ({"policy": {"preset": "fast"}}, "policy.preset", "valid: (none)"),
+    ({"policy": {"preset": "fast"}}, "policy.preset", "valid: sweeping"),
     ({"policy": {"t_small": 0.5, "t_small_max": 0.01}}, "policy", "t_small_max=0.01"),
     ({"policy": "yaw"}, "policy", "valid dictionary"),
     ({"method": "conv-mlp", "policy": {"drift": True}}, "policy.drift", "unknown setting"),
@@ -152,8 +152,9 @@ def test_spec_module_is_torch_free_and_knows_every_task():
 
 def test_the_policy_block_lists_every_setting_and_feeds_the_keys():
     """Every setting of the method is in the resolved spec; one C3DM for every task (version
-    4: no task brings a preset); run fields and ``policy.*`` are one setting; changing a
-    setting changes the model and run keys, never the demonstrations'."""
+    4) but sweeping-piles, whose preset is named in the spec; run fields and ``policy.*`` are
+    one setting; changing a setting changes the model and run keys, never the
+    demonstrations'."""
     from c3dm.methods import method
 
     sim = resolve({"task": "place-red-in-green"})
@@ -162,7 +163,8 @@ def test_the_policy_block_lists_every_setting_and_feeds_the_keys():
     syn = resolve({"task": "synthetic"})
     assert syn["policy"] == sim["policy"] and policy_settings(syn)["noise_draws"] == 8
     assert "preset" not in policy_settings(syn)
-    assert all(not m.task_presets for m in methods().values())
+    assert {n: m.task_presets for n, m in methods().items() if m.task_presets} == {
+        "c3dm": {"sweeping-piles": "sweeping"}}
     assert resolve({"task": "synthetic", "policy": {"yaw_noise": 2.0}})["policy"][
         "yaw_noise"] == 2.0
     via_field = resolve({"constrain": "mask"})
@@ -401,3 +403,28 @@ def test_physics_applies_to_simulated_tasks_and_is_keyless_at_reference():
         with pytest.raises(SpecError) as exc:
             resolve(bad)
         assert exc.value.details[0]["path"] == "physics" and msg in exc.value.details[0]["message"]
+
+
+def test_a_task_preset_is_named_in_the_spec_and_keyed_by_its_values():
+    """C3DM's sweeping-piles preset (its last window, chosen on validation episodes) shows in
+    the resolved spec; a run given the same values without it has the same keys (the cache
+    reuses its model); an explicit setting or ``preset: null`` overrides it; other tasks and
+    methods do not get it, and C3DM-Mask on sweeping-piles (no zoom) still resolves."""
+    from c3dm.policies.c3dm.configuration import ZOOM_SWEEPING
+
+    by_task = resolve({"task": "sweeping-piles"})
+    assert by_task["policy"]["preset"] == "sweeping"
+    assert by_task["zoom_ratio"] == by_task["policy"]["zoom_ratio"] == ZOOM_SWEEPING
+    explicit = resolve({"task": "sweeping-piles", "policy": {"preset": None,
+                                                              "zoom_ratio": ZOOM_SWEEPING}})
+    assert explicit["policy"]["preset"] is None
+    assert run_key(explicit) == run_key(by_task) and stage_keys(explicit) == stage_keys(by_task)
+    paper = resolve({"task": "sweeping-piles", "zoom_ratio": 0.2})
+    assert paper["policy"]["preset"] == "sweeping" and paper["zoom_ratio"] == 0.2
+    assert run_key(paper) != run_key(by_task)
+    assert resolve({"task": "sweeping-piles", "policy": {"preset": None}})["zoom_ratio"] == 0.2
+    assert resolve({"task": "place-red-in-green"})["policy"]["preset"] is None
+    dp = resolve({"task": "sweeping-piles", "method": "diffusion-policy"})
+    assert dp["policy"]["preset"] is None
+    mask = resolve({"task": "sweeping-piles", "constrain": "mask"})
+    assert mask["zoom_ratio"] is None and mask["policy"]["constrain"] == "mask"

@@ -63,6 +63,8 @@ class C3DMSettings(PolicySettings):
         return self
 
 
+ZOOM_SWEEPING = 0.7  # sweeping-piles' last window: docs/results/2026-12-18-sweeping-zoom
+
 METHOD = register(Method(
     name="c3dm", display="C3DM", version=4, settings=C3DMSettings,
     modeling="c3dm.policies.c3dm.modeling:C3DMPolicy",
@@ -73,6 +75,10 @@ METHOD = register(Method(
     # the paper's table: K = 1 noisy sample per image for zoom, 10 for the mask
     defaults=lambda s: {"noisy_samples": 10} if s.get("constrain") == "mask" else {},
     label=lambda s: "C3DM-Mask" if s.get("constrain") == "mask" else "C3DM",
+    # the one task preset, chosen on validation episodes (docs/method.md, "Task presets"): a
+    # push's yaw is set by where the zone lies, so the last window keeps the zone in view
+    presets={"sweeping": {"zoom_ratio": ZOOM_SWEEPING}},
+    task_presets={"sweeping-piles": "sweeping"},
     golden_variants={"mask": {"constrain": "mask"},
                      "mask-k3": {"constrain": "mask", "noisy_samples": 3},  # K copies
                      "drift": {"drift": True},
