@@ -35,7 +35,7 @@ def test_a_policy_axis_retrains_and_a_timesteps_axis_does_not(server):
     from c3dm.methods import method
 
     assert set(spec["policy"]) == {"preset", *method("c3dm").settings.model_fields}
-    assert spec["policy"]["preset"] is None  # no task brings one since C3DM version 4
+    assert spec["policy"]["preset"] is None  # the synthetic task brings none (version 4)
     assert spec["policy"]["yaw_noise"] == 3.0 and spec["policy"]["t_small"] == 0.75
 
 
