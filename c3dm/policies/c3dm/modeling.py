@@ -81,16 +81,20 @@ class C3DMPolicy(Policy):
             return ctx.zoom_half(t, self.cfg.zoom_ratio)
         return ctx.mask_half(t, self.cfg.mask_floor)
 
+    def _whole(self, image_hr, background, rot_grid=None):
+        """What the mask cuts from: the whole (rotated) image, resampled once per image (it is
+        the same at every step and for each of its K copies); None for the zoom."""
+        if self.cfg.constrain == "mask":
+            return self.whole_image(image_hr, background, rot_grid)
+        return None
+
     def _context(self, image_hr, background, c, half, rot_grid, whole=None):
-        """Constrained observation (B, C, S, S), normalised. The mask cuts from ``whole``
-        (:meth:`whole_image` of ``image_hr``) where the caller has it already: an image's
-        whole view is the same at every step and for each of its K copies."""
+        """Constrained observation (B, C, S, S), normalised: the zoom's window of
+        ``image_hr``, or the mask over ``whole`` (:meth:`_whole`)."""
         if self.cfg.constrain == "zoom":
             img = ctx.sample_window(image_hr, background, c, half, self.frame.size, rot_grid,
                                     self.cfg.supersample)
         else:
-            if whole is None:
-                whole = self.whole_image(image_hr, background, rot_grid)
             img = ctx.apply_mask(whole, background, c, half)
         return self.normalise_image(img)
 
@@ -144,9 +148,7 @@ class C3DMPolicy(Policy):
         if features:  # one chain per image, its feature map shared by the image's K copies
             chain = torch.randint(0, len(CHAINS), (action.shape[0],), generator=generator)
             fmap = self._feature_map(image_hr, background, chain, rot)
-        # the mask cuts from the whole (rotated) image: resampled once per image, not per copy
-        mask = self.cfg.constrain == "mask"
-        whole = self.whole_image(image_hr, background, rot) if mask else None
+        whole = self._whole(image_hr, background, rot)
         if k > 1:  # K copies of each image (at K = 1 no copy of the high-res batch)
             idx = torch.arange(action.shape[0]).repeat_interleave(k)
             action = action[idx]
@@ -200,7 +202,7 @@ class C3DMPolicy(Policy):
         poses, trace = [], {}
         d = self.pose_dim
         cond = torch.zeros(b, d)
-        whole = self.whole_image(image_hr, background) if self.cfg.constrain == "mask" else None
+        whole = self._whole(image_hr, background)
         for k, name in enumerate(CHAINS):
             chain = torch.full((b,), k, dtype=torch.long)
             g = self.g_from_a[k]
