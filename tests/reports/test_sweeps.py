@@ -75,11 +75,11 @@ def test_a_sweep_of_includes_only_runs_exactly_its_includes():
                                            ("precision-check", 8), ("sim-gap-study", 192),
                                            ("budgets-baselines", 33),
                                            ("sample-efficiency-study", 34),
-                                           ("timesteps-study", 30), ("drift-study", 10),
+                                           ("timesteps-study", 30), ("drift-study", 20),
                                            ("distractors-study", 30), ("sweeping-check", 6),
                                            ("c3dm-seed-check", 10), ("precision-study", 36),
                                            ("budgets-precision", 36),
                                            ("sim-gap-train-noise", 24), ("sweeping-zoom", 12),
-                                           ("sweeping-budgets", 12)])
+                                           ("sweeping-budgets", 12), ("methods-by-task-study", 30)])
 def test_study_sweeps_expand_to_their_planned_runs(name, runs):
     assert len(expand(json.loads((ROOT / f"{name}.json").read_text()))) == runs
