@@ -98,3 +98,33 @@ def test_ibc_search_settings_are_inference_only_and_predict_reads_the_new_ones(d
     first = (torch.rand(2, 1, policy.action_dim, generator=g) * 2 - 1) * policy.latent_active
     want = policy.to_world(policy.action_from_latent(first[:, 0]))
     np.testing.assert_allclose(action, want, atol=1e-6)
+
+
+def test_ibc_dfo_negatives_are_the_counter_examples_the_model_rates_best(demos):
+    """``dfo_negatives``: that fraction of the counter-examples comes from the DFO search on
+    the current model, so they have lower energies than uniform draws and make the InfoNCE loss
+    harder; at its default (0) the model's key is the one recorded before the setting existed."""
+    from c3dm.spec import resolve, stage_keys
+
+    torch.manual_seed(0)
+    policy = make_policy("ibc", demos.space, demos.frame, 3, {**TINY, "negatives": 64})
+    policy.set_image_stats(demos)
+    with torch.no_grad():
+        emb = policy.encoder(policy.full_view(*policy.obs_tensors(
+            {"image": demos.image, "image_hr": demos.image_hr})))
+        g = torch.Generator().manual_seed(1)
+        uniform = policy._energy(emb, policy._uniform(4, 64, g))
+        hard = policy._energy(emb, policy._search(emb, 64, g, 3, 0.33, 0.5))
+    assert hard.mean() < uniform.mean()
+    batch = {"image_hr": policy.obs_tensors({"image_hr": demos.image_hr})[0],
+             "background": policy.obs_tensors({"image_hr": demos.image_hr})[1],
+             "action": torch.as_tensor(demos.space.normalize(demos.action), dtype=torch.float32)}
+    losses = {}
+    for frac in (0.0, 1.0):
+        policy.cfg = policy.cfg.model_copy(update={"dfo_negatives": frac})
+        with torch.no_grad():
+            losses[frac] = float(policy.compute_loss(batch, torch.Generator().manual_seed(2)))
+    assert losses[1.0] > losses[0.0]
+    keys = [stage_keys(resolve({"method": "ibc", "policy": p}))["model"]
+            for p in ({}, {"dfo_negatives": 0.0}, {"dfo_negatives": 0.5})]
+    assert keys[0] == keys[1] != keys[2]

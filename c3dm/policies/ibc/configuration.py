@@ -4,14 +4,18 @@ from __future__ import annotations
 
 from pydantic import Field
 
-from c3dm.methods import INFERENCE, Method, PolicySettings, register
+from c3dm.methods import INFERENCE, KEYLESS, Method, PolicySettings, register
 
 DFO = {INFERENCE: True}  # the search's settings: evaluation only, the trained model is the same
 
 
 class IBCSettings(PolicySettings):
-    negatives: int = Field(256, ge=1, le=65536, description="uniform counter-examples per "
+    negatives: int = Field(256, ge=1, le=65536, description="counter-examples per "
                            "demonstration")
+    dfo_negatives: float = Field(
+        0.0, ge=0, le=1, description="the fraction of the counter-examples found by a DFO "
+        "search on the current model (hard negatives; IBC's `fraction_dfo_samples`), the "
+        "rest uniform", json_schema_extra={KEYLESS: True})
     samples: int = Field(1024, ge=1, le=65536, description="DFO candidates at inference",
                          json_schema_extra=DFO)
     iters: int = Field(3, ge=0, le=100, description="DFO resampling rounds",

@@ -1,9 +1,12 @@
 """Implicit BC (Florence et al.): an energy model E(o, a) trained with InfoNCE against uniform
 counter-examples, actions found by derivative-free optimisation.
 
-Training: for each image, the demonstrated action and ``negatives`` (default 256) actions drawn
-uniformly over the bounds (active dimensions only); the loss is the cross-entropy of
-softmax(-E) picking the demonstration. Inference (IBC's DFO): ``samples`` uniform candidates,
+Training: for each image, the demonstrated action and ``negatives`` (default 256)
+counter-examples, drawn uniformly over the bounds (active dimensions only) or, for the fraction
+``dfo_negatives`` of them, found by the DFO search below on the current model (IBC's
+``fraction_dfo_samples``: hard negatives, the wrong actions the model rates best); the loss is
+the cross-entropy of softmax(-E) picking the demonstration (the training search is fixed at
+IBC's defaults, :data:`TRAIN_DFO`). Inference (IBC's DFO): ``samples`` uniform candidates,
 ``iters`` rounds of resampling by softmax(-E) and Gaussian perturbation whose scale starts at
 ``noise0`` (normalised units) and shrinks by ``shrink`` each round; the lowest-energy candidate
 is returned.
@@ -17,6 +20,10 @@ import torch.nn.functional as F
 from c3dm.nets import SkipMLP
 from c3dm.policies.base import Policy, PolicyOutput
 from c3dm.policies.ibc.configuration import IBCSettings
+
+# the search that finds hard negatives in training: IBC's defaults (3 rounds, 0.33, 0.5), fixed,
+# so that the search settings (inference only, out of the model's key) cannot change a model
+TRAIN_DFO = (3, 0.33, 0.5)
 
 
 class IBCPolicy(Policy):
@@ -40,10 +47,32 @@ class IBCPolicy(Policy):
         rot, action = self.augment(batch["action"], generator)
         emb = self.encoder(self.full_view(batch["image_hr"], batch["background"], rot))
         b = action.shape[0]
-        negatives = self._uniform(b, self.cfg.negatives, generator)
+        n_dfo = round(self.cfg.dfo_negatives * self.cfg.negatives)
+        negatives = self._uniform(b, self.cfg.negatives - n_dfo, generator)
+        if n_dfo:
+            with torch.no_grad():
+                hard = self._search(emb.detach(), n_dfo, generator, *TRAIN_DFO)
+            negatives = torch.cat([negatives, hard], 1)
         cands = torch.cat([self.action_latent(action)[:, None], negatives], 1)
         logits = -self._energy(emb, cands) / self.cfg.temperature
         return F.cross_entropy(logits, torch.zeros(b, dtype=torch.long))
+
+    def _search(self, emb: torch.Tensor, m: int, generator, iters: int, noise: float,
+                shrink: float) -> torch.Tensor:
+        """IBC's DFO: ``m`` uniform candidates per image, resampled by softmax(-E) and
+        perturbed ``iters`` times, the perturbation's scale ``noise`` shrinking by ``shrink``
+        each round; returns the last candidates ``(B, m, action_dim)``."""
+        b = emb.shape[0]
+        cands = self._uniform(b, m, generator)
+        for _ in range(iters):
+            probs = torch.softmax(-self._energy(emb, cands) / self.cfg.temperature, 1)
+            idx = torch.multinomial(probs, m, replacement=True, generator=generator)
+            cands = torch.gather(cands, 1, idx[..., None].expand(b, m, self.action_dim))
+            step = torch.randn(cands.shape, generator=generator) * self.latent_active
+            cands = cands + noise * step
+            cands = cands.clamp(-1, 1)
+            noise *= shrink
+        return cands
 
     @torch.no_grad()
     def predict(self, obs: dict, *, generator: torch.Generator | None = None,
@@ -51,16 +80,9 @@ class IBCPolicy(Policy):
         self.eval()
         image_hr, background = self.obs_tensors(obs)
         emb = self.encoder(self.full_view(image_hr, background))
-        b, m = emb.shape[0], self.cfg.samples
-        cands, noise = self._uniform(b, m, generator), self.cfg.noise0
-        for _ in range(self.cfg.iters):
-            probs = torch.softmax(-self._energy(emb, cands) / self.cfg.temperature, 1)
-            idx = torch.multinomial(probs, m, replacement=True, generator=generator)
-            cands = torch.gather(cands, 1, idx[..., None].expand(b, m, self.action_dim))
-            step = torch.randn(cands.shape, generator=generator) * self.latent_active
-            cands = cands + noise * step
-            cands = cands.clamp(-1, 1)
-            noise *= self.cfg.shrink
+        b = emb.shape[0]
+        cfg = self.cfg
+        cands = self._search(emb, cfg.samples, generator, cfg.iters, cfg.noise0, cfg.shrink)
         best = self._energy(emb, cands).argmin(1)
         z = cands[torch.arange(b), best]
         return PolicyOutput(self.to_world(self.action_from_latent(z)), {})
