@@ -128,3 +128,31 @@ def test_ibc_dfo_negatives_are_the_counter_examples_the_model_rates_best(demos):
     keys = [stage_keys(resolve({"method": "ibc", "policy": p}))["model"]
             for p in ({}, {"dfo_negatives": 0.0}, {"dfo_negatives": 0.5})]
     assert keys[0] == keys[1] != keys[2]
+
+
+def test_ibc_data_bounds_draw_inside_the_demonstrations_range(demos):
+    """``bounds: data``: counter-examples and search candidates lie within the demonstrations'
+    range per latent dimension (5 % wider each side), so a dimension the demonstrations hold
+    constant is constant in every draw; ``space`` (the default) draws over [-1, 1]."""
+    torch.manual_seed(0)
+    space_pol = make_policy("ibc", demos.space, demos.frame, 3, {**TINY, "samples": 64})
+    data_pol = make_policy("ibc", demos.space, demos.frame, 3,
+                           {**TINY, "samples": 64, "bounds": "data"})
+    for p in (space_pol, data_pol):
+        p.set_image_stats(demos)
+    a = torch.as_tensor(demos.space.normalize(demos.action), dtype=torch.float32)
+    z = data_pol.action_latent(a)
+    lo, hi = z.min(0).values, z.max(0).values
+    pad = 0.05 * (hi - lo) + 1e-6
+    for draw in (data_pol._uniform(4, 512, torch.Generator().manual_seed(0)),
+                 data_pol._search(torch.zeros(4, 32), 64, torch.Generator().manual_seed(0),
+                                  3, 0.33, 0.5)):
+        active = data_pol.latent_active.bool()
+        assert (draw[..., active] >= (lo - pad)[active]).all()
+        assert (draw[..., active] <= (hi + pad)[active]).all()
+    assert torch.equal(space_pol.sample_lo, -torch.ones_like(space_pol.sample_lo))
+    wide = space_pol._uniform(1, 4096, torch.Generator().manual_seed(0))[0]
+    assert (wide.min(0).values[space_pol.latent_active.bool()] < -0.99).all()
+    # the bounds travel with the model
+    state = data_pol.state_dict()
+    assert torch.equal(state["sample_lo"], data_pol.sample_lo)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field
 
 from c3dm.methods import INFERENCE, KEYLESS, Method, PolicySettings, register
@@ -16,6 +18,11 @@ class IBCSettings(PolicySettings):
         0.0, ge=0, le=1, description="the fraction of the counter-examples found by a DFO "
         "search on the current model (hard negatives; IBC's `fraction_dfo_samples`), the "
         "rest uniform", json_schema_extra={KEYLESS: True})
+    bounds: Literal["space", "data"] = Field(
+        "space", description="where the uniform counter-examples and the search's candidates "
+        "are drawn: the action space's bounds, or the demonstrations' range per dimension "
+        "widened by 5 % each side (IBC's published recipe, `uniform_boundary_buffer` 0.05)",
+        json_schema_extra={KEYLESS: True})
     samples: int = Field(1024, ge=1, le=65536, description="DFO candidates at inference",
                          json_schema_extra=DFO)
     iters: int = Field(3, ge=0, le=100, description="DFO resampling rounds",
@@ -31,5 +38,7 @@ class IBCSettings(PolicySettings):
 METHOD = register(Method(
     name="ibc", display="IBC", version=2, settings=IBCSettings,
     modeling="c3dm.policies.ibc.modeling:IBCPolicy",
-    golden_variants={"small": {"negatives": 16, "samples": 64}},
+    golden_variants={"small": {"negatives": 16, "samples": 64},
+                     "data-bounds": {"negatives": 16, "samples": 64, "bounds": "data",
+                                     "dfo_negatives": 0.5}},
 ))

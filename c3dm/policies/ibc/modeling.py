@@ -2,7 +2,9 @@
 counter-examples, actions found by derivative-free optimisation.
 
 Training: for each image, the demonstrated action and ``negatives`` (default 256)
-counter-examples, drawn uniformly over the bounds (active dimensions only) or, for the fraction
+counter-examples, drawn uniformly within the sampling bounds (active dimensions only; ``bounds``:
+the action space's, or the demonstrations' range per latent dimension widened by
+:data:`BOUNDARY_BUFFER` of it each side, IBC's published recipe) or, for the fraction
 ``dfo_negatives`` of them, found by the DFO search below on the current model (IBC's
 ``fraction_dfo_samples``: hard negatives, the wrong actions the model rates best); the loss is
 the cross-entropy of softmax(-E) picking the demonstration (the training search is fixed at
@@ -14,6 +16,7 @@ is returned.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -24,6 +27,7 @@ from c3dm.policies.ibc.configuration import IBCSettings
 # the search that finds hard negatives in training: IBC's defaults (3 rounds, 0.33, 0.5), fixed,
 # so that the search settings (inference only, out of the model's key) cannot change a model
 TRAIN_DFO = (3, 0.33, 0.5)
+BOUNDARY_BUFFER = 0.05  # IBC's uniform_boundary_buffer: of each dimension's demonstrated range
 
 
 class IBCPolicy(Policy):
@@ -32,6 +36,25 @@ class IBCPolicy(Policy):
     def __init__(self, space, frame, cfg: IBCSettings, in_ch):
         super().__init__(space, frame, cfg, in_ch)
         self.energy = SkipMLP(cfg.embed + self.action_dim, 1, cfg.hidden)
+        # the sampling bounds in latent units, kept in the checkpoint (set_image_stats)
+        self.register_buffer("sample_lo", -torch.ones(self.action_dim))
+        self.register_buffer("sample_hi", torch.ones(self.action_dim))
+
+    def set_image_stats(self, demos) -> None:
+        """Image statistics, and with ``bounds: data`` the demonstrations' range per latent
+        dimension (unaugmented), widened by :data:`BOUNDARY_BUFFER` of it each side: where the
+        counter-examples and the search's candidates are drawn. A dimension the demonstrations
+        hold constant (place-red-in-green's pick and place heights) is then never a way to tell
+        a counter-example from the demonstration."""
+        super().set_image_stats(demos)
+        if self.cfg.bounds == "data":
+            a = torch.as_tensor(self.space.normalize(np.asarray(demos.action, np.float64)),
+                                dtype=torch.float32)
+            z = self.action_latent(a)
+            lo, hi = z.min(0).values, z.max(0).values
+            pad = BOUNDARY_BUFFER * (hi - lo)
+            self.sample_lo.copy_((lo - pad).clamp(-1, 1))
+            self.sample_hi.copy_((hi + pad).clamp(-1, 1))
 
     def _energy(self, emb: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """emb (B, E), latent actions (B, M, action_dim) -> energies (B, M)."""
@@ -40,8 +63,8 @@ class IBCPolicy(Policy):
         return self.energy(x).squeeze(-1)
 
     def _uniform(self, b: int, m: int, generator) -> torch.Tensor:
-        u = torch.rand(b, m, self.action_dim, generator=generator) * 2 - 1
-        return u * self.latent_active
+        u = torch.rand(b, m, self.action_dim, generator=generator)
+        return (self.sample_lo + u * (self.sample_hi - self.sample_lo)) * self.latent_active
 
     def compute_loss(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
         rot, action = self.augment(batch["action"], generator)
@@ -70,7 +93,7 @@ class IBCPolicy(Policy):
             cands = torch.gather(cands, 1, idx[..., None].expand(b, m, self.action_dim))
             step = torch.randn(cands.shape, generator=generator) * self.latent_active
             cands = cands + noise * step
-            cands = cands.clamp(-1, 1)
+            cands = torch.maximum(torch.minimum(cands, self.sample_hi), self.sample_lo)
             noise *= shrink
         return cands
 
