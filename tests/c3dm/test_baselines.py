@@ -156,3 +156,23 @@ def test_ibc_data_bounds_draw_inside_the_demonstrations_range(demos):
     # the bounds travel with the model
     state = data_pol.state_dict()
     assert torch.equal(state["sample_lo"], data_pol.sample_lo)
+
+
+def test_an_ibc_model_saved_before_the_sampling_bounds_loads_with_the_spaces_bounds(demos,
+                                                                                 tmp_path):
+    from c3dm.policies import load_policy
+
+    torch.manual_seed(0)
+    policy = make_policy("ibc", demos.space, demos.frame, 3, {**TINY, "samples": 64})
+    policy.set_image_stats(demos)
+    policy.save(tmp_path / "model.pt")
+    saved = torch.load(tmp_path / "model.pt", weights_only=False)
+    for k in ("sample_lo", "sample_hi"):
+        del saved["state"][k]  # as a checkpoint of the code before them
+    torch.save(saved, tmp_path / "old.pt")
+    old = load_policy(tmp_path / "old.pt")
+    assert torch.equal(old.sample_lo, -torch.ones_like(old.sample_lo))
+    obs = {"image": demos.image[:2], "image_hr": demos.image_hr[:2]}
+    a, _ = old.predict(obs, generator=torch.Generator().manual_seed(3))
+    b, _ = policy.predict(obs, generator=torch.Generator().manual_seed(3))
+    np.testing.assert_allclose(a, b, atol=1e-6)

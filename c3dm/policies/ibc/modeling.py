@@ -40,6 +40,14 @@ class IBCPolicy(Policy):
         self.register_buffer("sample_lo", -torch.ones(self.action_dim))
         self.register_buffer("sample_hi", torch.ones(self.action_dim))
 
+    def load_state_dict(self, state, strict: bool = True, assign: bool = False):
+        """A model saved before the sampling bounds existed drew over the space's bounds,
+        which is what [-1, 1] computes: its checkpoints and cached models load as they were."""
+        state = dict(state)
+        state.setdefault("sample_lo", -torch.ones(self.action_dim))
+        state.setdefault("sample_hi", torch.ones(self.action_dim))
+        return super().load_state_dict(state, strict=strict, assign=assign)
+
     def set_image_stats(self, demos) -> None:
         """Image statistics, and with ``bounds: data`` the demonstrations' range per latent
         dimension (unaugmented), widened by :data:`BOUNDARY_BUFFER` of it each side: where the

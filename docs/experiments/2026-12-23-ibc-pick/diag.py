@@ -2,7 +2,9 @@
 search? `python diag.py MODEL.pt SPEC.json` (the spec the model was trained with) prints, per
 split and DFO sample count, the median pick and place errors of the search's answer, how often
 the answer's energy is below the oracle action's, and the share of uniform actions rated
-below the oracle's (run from the repository root with MUJOCO_GL=egl)."""
+below the oracle's; then, for the first 3 validation scenes, the energy along each active
+action dimension with the others at the oracle's action: its range and where its minimum lies
+(run from the repository root with MUJOCO_GL=egl)."""
 import json
 import sys
 from pathlib import Path
@@ -53,8 +55,34 @@ def main(model: str, spec: str) -> dict:
                           "search_beats_oracle_energy": float(np.mean([x[2] for x in v]))}
                       for s, v in res.items()}
         out[split]["uniform_below_oracle_energy"] = float(np.mean(below))
+    out["probe"] = probe(pol, env, info)
     env.close()
     return out
+
+
+NAMES = ("pick x", "pick y", "pick z", "pick yaw", "", "", "place x", "place y", "place z",
+         "place yaw", "", "")
+
+
+def probe(pol, env, info, scenes: int = 3) -> list[dict]:
+    """The energy along each active dimension (201 values over [-1, 1], normalised), the other
+    dimensions at the oracle's action: which dimensions the model tells apart."""
+    rows = []
+    grid = np.linspace(-1, 1, 201)
+    for i in range(scenes):
+        obs, _ = env.reset(seed=info.splits.seed("validation", 0, i))
+        on = pol.space.normalize(env.oracle_action()[None])[0]
+        with torch.no_grad():
+            emb = pol.encoder(pol.full_view(*pol.obs_tensors(obs)))
+            for dim in np.flatnonzero(pol.space.active):
+                acts = np.repeat(on[None], len(grid), 0)
+                acts[:, dim] = grid
+                e = pol._energy(emb, pol.action_latent(
+                    torch.as_tensor(acts, dtype=torch.float32))[None])[0].numpy()
+                rows.append({"scene": i, "dim": NAMES[dim], "oracle": round(float(on[dim]), 3),
+                             "argmin": round(float(grid[e.argmin()]), 3),
+                             "energy_range": round(float(e.max() - e.min()), 2)})
+    return rows
 
 
 if __name__ == "__main__":
