@@ -73,7 +73,7 @@ def test_a_sweep_of_includes_only_runs_exactly_its_includes():
 @pytest.mark.parametrize(("name", "runs"), [("baselines-study", 15), ("c3dm-ladder", 78),
                                            ("budgets", 48), ("feature-zoom-check", 6),
                                            ("precision-check", 8), ("sim-gap-study", 192),
-                                           ("budgets-baselines", 39),
+                                           ("budgets-baselines", 42),
                                            ("sample-efficiency-study", 34),
                                            ("timesteps-study", 30), ("drift-study", 20),
                                            ("distractors-study", 30), ("sweeping-check", 6),
