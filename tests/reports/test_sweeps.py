@@ -80,6 +80,6 @@ def test_a_sweep_of_includes_only_runs_exactly_its_includes():
                                            ("c3dm-seed-check", 10), ("precision-study", 36),
                                            ("budgets-precision", 36),
                                            ("sim-gap-train-noise", 24), ("sweeping-zoom", 12),
-                                           ("sweeping-budgets", 12), ("methods-by-task-study", 30)])
+                                           ("sweeping-budgets", 12), ("methods-by-task-study", 35)])
 def test_study_sweeps_expand_to_their_planned_runs(name, runs):
     assert len(expand(json.loads((ROOT / f"{name}.json").read_text()))) == runs
