@@ -116,8 +116,8 @@ def test_ibc_dfo_negatives_are_the_counter_examples_the_model_rates_best(demos):
         uniform = policy._energy(emb, policy._uniform(4, 64, g))
         hard = policy._energy(emb, policy._search(emb, 64, g, 3, 0.33, 0.5))
     assert hard.mean() < uniform.mean()
-    batch = {"image_hr": policy.obs_tensors({"image_hr": demos.image_hr})[0],
-             "background": policy.obs_tensors({"image_hr": demos.image_hr})[1],
+    image_hr, background = policy.obs_tensors({"image_hr": demos.image_hr})
+    batch = {"image_hr": image_hr, "background": background,
              "action": torch.as_tensor(demos.space.normalize(demos.action), dtype=torch.float32)}
     losses = {}
     for frac in (0.0, 1.0):

@@ -82,7 +82,7 @@ class IBCPolicy(Policy):
         negatives = self._uniform(b, self.cfg.negatives - n_dfo, generator)
         if n_dfo:
             with torch.no_grad():
-                hard = self._search(emb.detach(), n_dfo, generator, *TRAIN_DFO)
+                hard = self._search(emb, n_dfo, generator, *TRAIN_DFO)
             negatives = torch.cat([negatives, hard], 1)
         cands = torch.cat([self.action_latent(action)[:, None], negatives], 1)
         logits = -self._energy(emb, cands) / self.cfg.temperature
