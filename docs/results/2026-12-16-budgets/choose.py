@@ -1,13 +1,15 @@
 """The budgets study's selection rule, applied to result rows: per (method, method version,
 task), the epochs with the best **mean** validation success over the seeds, the smaller on a
-tie. C3DM-Mask is its own method here (``constrain: mask``).
+tie. C3DM-Mask is its own method here (``constrain: mask``), and runs that differ in any other
+setting but the epochs and the seed are separate candidates (a row each, named by the settings
+that differ: IBC's counter-examples, the yaw's representation).
 
 Until 2026-12-18 the rule was the best *median* over 3 seeds. A median ignores one failing
 seed, which is the failure the rule must see: C3DM's 500 epochs on place-red-in-green tied at
 a 100 % median with 1000, but over 5 seeds they give 100 / 86 / 100 / 52 / 100 % against
 100 % x 5 (``docs/results/2026-12-18-c3dm-seed-check``). The mean changes no other choice.
 
-    python docs/results/2026-12-16-budgets/choose.py [rows.jsonl ...]   # a markdown table
+    .venv/bin/python docs/results/2026-12-16-budgets/choose.py [rows.jsonl ...]   # a markdown table
 
 Without arguments it reads this folder's rows; ``docs/results/2026-12-18-budgets-baselines``
 uses it on its own rows.
@@ -19,20 +21,47 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
+from c3dm.methods import method as method_of
+from c3dm.methods import methods
+from reports.rows import flat_items
+
 paths = [Path(p) for p in sys.argv[1:]] or [Path(__file__).with_name("rows.jsonl")]
-cells = defaultdict(dict)  # (method, version, task) -> epochs -> {seed: success}
-for path in paths:
-    for row in map(json.loads, path.read_text().splitlines()):
-        if row.get("kind") != "run":
-            continue
-        s = row["spec"]
-        assert s["eval_split"] == "validation", row["run_key"]
-        name = "c3dm-mask" if s.get("constrain") == "mask" else s["method"]
-        if row["method_version"] >= (4 if s["method"] == "c3dm" else 2) \
-                and s["policy"].get("yaw_circle") is False:
-            name += " (yaw as an angle)"  # not the version's default representation
-        cells[name, row["method_version"], s["task"]].setdefault(s["epochs"], {})[s["seed"]] = \
-            row["metrics"]["success_rate"]
+rows = [row for path in paths for row in map(json.loads, path.read_text().splitlines())
+        if row.get("kind") == "run"]
+
+
+def settings(spec):
+    """Every setting of a run but its budget and seed (``reports.rows.flat_items``: a field or
+    method setting older rows lack reads as it would have resolved), a preset by the values it
+    sets, not by its name (as in the run's key)."""
+    presets = method_of(spec["method"]).presets if spec["method"] in methods() else ()
+    return {k: json.dumps(None if k == "policy.preset" and v in presets else v)
+            for k, v in flat_items(spec) if k not in ("epochs", "seed")}
+
+
+def group(row):
+    s = row["spec"]
+    assert s["eval_split"] == "validation", row["run_key"]
+    name = "c3dm-mask" if s.get("constrain") == "mask" else s["method"]
+    return name, row["method_version"], s["task"]
+
+
+# Runs of one method, version and task that differ in any setting but the budget and the seed
+# are different candidates (IBC's counter-example settings, the yaw's representation, a
+# task's form): the settings that vary among such rows name their cells.
+seen = defaultdict(list)
+for row in rows:
+    seen[group(row)].append(settings(row["spec"]))
+varying = {g: sorted(k for k in set().union(*flats) if len({f.get(k) for f in flats}) > 1)
+           for g, flats in seen.items()}
+
+cells = defaultdict(dict)  # (name, version, task) -> epochs -> {seed: success}
+for row in rows:
+    name, version, task = g = group(row)
+    flat = settings(row["spec"])
+    name += "".join(f", {k}={flat.get(k, 'null')}" for k in varying[g])
+    cells[name, version, task].setdefault(row["spec"]["epochs"], {})[row["spec"]["seed"]] = \
+        row["metrics"]["success_rate"]
 
 budgets = sorted({e for by in cells.values() for e in by})
 print("| method | version | task | " + " | ".join(f"{e} epochs" for e in budgets)
