@@ -158,6 +158,39 @@ def test_ibc_data_bounds_draw_inside_the_demonstrations_range(demos):
     assert torch.equal(state["sample_lo"], data_pol.sample_lo)
 
 
+def test_ibc_pose_negatives_draw_one_pose_and_keep_the_other(demos):
+    """``pose_negatives``: that fraction of the uniform counter-examples differs from the
+    demonstration in the pick only or in the place only (about half each); the rest are joint
+    draws; at its default (0) the model's key is the one recorded before the setting existed."""
+    from c3dm.spec import resolve, stage_keys
+
+    torch.manual_seed(0)
+    policy = make_policy("ibc", demos.space, demos.frame, 3, {**TINY, "negatives": 64})
+    policy.set_image_stats(demos)
+    z = policy.action_latent(torch.as_tensor(demos.space.normalize(demos.action),
+                                             dtype=torch.float32))
+    draws = policy._uniform(4, 400, torch.Generator().manual_seed(0))
+    mixed = policy._one_pose(z, draws, torch.Generator().manual_seed(1))
+    pd, active = policy.pose_dim, policy.latent_active.bool()
+    same = (mixed == z[:, None]) | ~active  # per dimension: the demonstration's value
+    pick_kept = same[..., :pd].all(-1)
+    place_kept = same[..., pd:].all(-1)
+    assert (pick_kept ^ place_kept).all()  # exactly one pose kept in every draw
+    assert 0.4 < pick_kept.float().mean() < 0.6
+    # the other pose is the uniform draw's
+    assert torch.equal(mixed[..., :pd][place_kept], draws[..., :pd][place_kept])
+    assert torch.equal(mixed[..., pd:][pick_kept], draws[..., pd:][pick_kept])
+    keys = [stage_keys(resolve({"method": "ibc", "policy": p}))["model"]
+            for p in ({}, {"pose_negatives": 0.0}, {"pose_negatives": 0.5})]
+    assert keys[0] == keys[1] != keys[2]
+    # training with them runs and gives a finite loss
+    image_hr, background = policy.obs_tensors({"image_hr": demos.image_hr})
+    batch = {"image_hr": image_hr, "background": background,
+             "action": torch.as_tensor(demos.space.normalize(demos.action), dtype=torch.float32)}
+    policy.cfg = policy.cfg.model_copy(update={"pose_negatives": 0.5})
+    assert torch.isfinite(policy.compute_loss(batch, torch.Generator().manual_seed(2)))
+
+
 def test_an_ibc_model_saved_before_the_sampling_bounds_loads_with_the_spaces_bounds(demos,
                                                                                  tmp_path):
     from c3dm.policies import load_policy

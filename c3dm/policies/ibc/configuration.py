@@ -18,6 +18,11 @@ class IBCSettings(PolicySettings):
         0.0, ge=0, le=1, description="the fraction of the counter-examples found by a DFO "
         "search on the current model (hard negatives; IBC's `fraction_dfo_samples`), the "
         "rest uniform", json_schema_extra={KEYLESS: True})
+    pose_negatives: float = Field(
+        0.0, ge=0, le=1, description="the fraction of the uniform counter-examples that "
+        "draw one pose only (the pick or the place, at random) and keep the other at the "
+        "demonstration's, so that each pose must be told apart on its own (not in IBC)",
+        json_schema_extra={KEYLESS: True})
     bounds: Literal["space", "data"] = Field(
         "space", description="where the uniform counter-examples and the search's candidates "
         "are drawn: the action space's bounds, or the demonstrations' range per dimension "

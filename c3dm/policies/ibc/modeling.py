@@ -6,7 +6,10 @@ counter-examples, drawn uniformly within the sampling bounds (active dimensions 
 the action space's, or the demonstrations' range per latent dimension widened by
 :data:`BOUNDARY_BUFFER` of it each side, IBC's published recipe) or, for the fraction
 ``dfo_negatives`` of them, found by the DFO search below on the current model (IBC's
-``fraction_dfo_samples``: hard negatives, the wrong actions the model rates best); the loss is
+``fraction_dfo_samples``: hard negatives, the wrong actions the model rates best); of the
+uniform ones, the fraction ``pose_negatives`` draws only the pick or only the place and keeps
+the other pose at the demonstration's (not in IBC: with joint draws the easiest pose alone
+tells a counter-example apart, and the energy need not depend on the other); the loss is
 the cross-entropy of softmax(-E) picking the demonstration (the training search is fixed at
 IBC's defaults, :data:`TRAIN_DFO`). Inference (IBC's DFO): ``samples`` uniform candidates,
 ``iters`` rounds of resampling by softmax(-E) and Gaussian perturbation whose scale starts at
@@ -79,14 +82,28 @@ class IBCPolicy(Policy):
         emb = self.encoder(self.full_view(batch["image_hr"], batch["background"], rot))
         b = action.shape[0]
         n_dfo = round(self.cfg.dfo_negatives * self.cfg.negatives)
+        z = self.action_latent(action)
         negatives = self._uniform(b, self.cfg.negatives - n_dfo, generator)
+        n_pose = round(self.cfg.pose_negatives * negatives.shape[1])
+        if n_pose:
+            negatives = torch.cat([self._one_pose(z, negatives[:, :n_pose], generator),
+                                   negatives[:, n_pose:]], 1)
         if n_dfo:
             with torch.no_grad():
                 hard = self._search(emb, n_dfo, generator, *TRAIN_DFO)
             negatives = torch.cat([negatives, hard], 1)
-        cands = torch.cat([self.action_latent(action)[:, None], negatives], 1)
+        cands = torch.cat([z[:, None], negatives], 1)
         logits = -self._energy(emb, cands) / self.cfg.temperature
         return F.cross_entropy(logits, torch.zeros(b, dtype=torch.long))
+
+    def _one_pose(self, z: torch.Tensor, draws: torch.Tensor, generator) -> torch.Tensor:
+        """Uniform draws ``(B, M, action_dim)`` with the pick or the place (each with
+        probability 1/2) set back to the demonstration's latent ``z`` ``(B, action_dim)``."""
+        b, m, _ = draws.shape
+        keep_pick = torch.rand(b, m, 1, generator=generator) < 0.5
+        pick = torch.arange(self.action_dim) < self.pose_dim  # the latent is (pick, place)
+        keep = torch.where(keep_pick, pick, ~pick)
+        return torch.where(keep, z[:, None].expand_as(draws), draws)
 
     def _search(self, emb: torch.Tensor, m: int, generator, iters: int, noise: float,
                 shrink: float) -> torch.Tensor:
