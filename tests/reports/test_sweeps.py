@@ -73,12 +73,12 @@ def test_a_sweep_of_includes_only_runs_exactly_its_includes():
 @pytest.mark.parametrize(("name", "runs"), [("baselines-study", 15), ("c3dm-ladder", 78),
                                            ("budgets", 48), ("feature-zoom-check", 6),
                                            ("precision-check", 8), ("sim-gap-study", 192),
-                                           ("budgets-baselines", 42),
-                                           ("sample-efficiency-study", 34),
+                                           ("budgets-baselines", 51),
+                                           ("sample-efficiency-study", 64),
                                            ("timesteps-study", 30), ("drift-study", 20),
                                            ("distractors-study", 30), ("sweeping-check", 6),
                                            ("c3dm-seed-check", 10), ("precision-study", 36),
-                                           ("budgets-precision", 36),
+                                           ("budgets-precision", 90),
                                            ("sim-gap-train-noise", 24), ("sweeping-zoom", 12),
                                            ("sweeping-budgets", 12), ("methods-by-task-study", 35)])
 def test_study_sweeps_expand_to_their_planned_runs(name, runs):
