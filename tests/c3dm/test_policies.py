@@ -128,6 +128,35 @@ def test_window_frame_is_what_the_denoiser_sees(demos):
     assert torch.allclose(a_in[:, 2:], a_t[:, 2:])
 
 
+def test_window_input_gives_the_denoiser_the_window_the_zoom_hides(demos):
+    """``window_input``: the window's centre and half-side are the denoiser's last three inputs
+    (zoom only); off (the default), two windows that show the same pixels and the same
+    window-frame pose give the same noise; on, they do not; the default keeps the model's key."""
+    from c3dm.spec import resolve, stage_keys
+
+    torch.manual_seed(0)
+    off = _make("c3dm", {"yaw_circle": False, "drift": True}, demos)
+    on = _make("c3dm", {"yaw_circle": False, "drift": True, "window_input": True}, demos)
+    assert on.denoiser.l1.in_features == off.denoiser.l1.in_features + 3
+    b, g = 2, off.g_from_a[0]
+    half = torch.full((b,), 0.25)
+    emb = torch.zeros(b, off.cfg.embed)
+    t, chain, cond = torch.full((b,), 0.5), torch.zeros(b, dtype=torch.long), torch.zeros(b, 6)
+    c = torch.tensor([[0.0, 0.0], [0.6, -0.4]])
+    # the same pose in each window's frame: a_t at the window's centre, in action units
+    a_t = torch.zeros(b, 6)
+    a_t[:, :2] = torch.linalg.solve(g[:2, :2], (c - g[:2, 2]).T).T
+    outs = {name: p._denoise(emb, a_t, t, chain, cond, g, c, half) for name, p in
+            (("off", off), ("on", on))}
+    assert torch.allclose(outs["off"][0], outs["off"][1], atol=1e-6)
+    assert not torch.allclose(outs["on"][0], outs["on"][1], atol=1e-4)
+    with pytest.raises(ConfigError, match="window_input"):
+        _make("c3dm", {"constrain": "mask", "window_input": True}, demos)
+    keys = [stage_keys(resolve({"method": "c3dm", "policy": p}))["model"]
+            for p in ({}, {"window_input": False}, {"window_input": True})]
+    assert keys[0] == keys[1] != keys[2]
+
+
 def test_short_training_reduces_loss(demos):
     from c3dm.train import train
 

@@ -40,6 +40,10 @@ class C3DMSettings(PolicySettings):
     yaw_noise: float = Field(3.0, gt=0, le=100, description="the yaw's noise in units of "
                              "sigma(t)")
     yaw_weight: float = Field(1.0, gt=0, le=100, description="weight of the yaw's eps error")
+    window_input: bool = Field(
+        False, description="zoom: the denoiser also sees the window's centre (x, y) and "
+        "half-side, which the zoomed view and the window-frame pose hide (not in the paper)",
+        json_schema_extra={KEYLESS: True})
     zoom_space: Literal["pixels", "features"] = Field(
         "pixels", description="where the zoom crops: the cached high-res pixels, re-encoded at "
         "every step (the paper's), or the feature map of the whole image encoded once at "
@@ -53,6 +57,13 @@ class C3DMSettings(PolicySettings):
         if self.zoom_space == "features" and self.constrain != "zoom":
             raise ValueError(f"zoom_space='features' needs constrain='zoom' (got constrain="
                              f"{self.constrain!r}: the mask has no zoom)")
+        return self
+
+    @model_validator(mode="after")
+    def _window_input(self):
+        if self.window_input and self.constrain != "zoom":
+            raise ValueError("window_input=True needs constrain='zoom' (the mask's view and "
+                             "pose are in the image's frame already)")
         return self
 
     @model_validator(mode="after")
@@ -84,6 +95,7 @@ METHOD = register(Method(
                      "drift": {"drift": True},
                      "onehot": {"chain_input": "onehot"},
                      "feature-zoom": {"zoom_space": "features", "feature_size": 64},
+                     "window-input": {"drift": True, "window_input": True},
                      # version 3's defaults: one noise draw, the yaw as an angle
                      "v3": {"yaw_circle": False, "yaw_noise": 1.0, "noise_draws": 1,
                             "t_small": 0.0, "t_small_max": 0.3, "jitter0": 0.1}},

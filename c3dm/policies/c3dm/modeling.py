@@ -65,7 +65,9 @@ class C3DMPolicy(Policy):
     def __init__(self, space, frame, cfg: C3DMSettings, in_ch):
         super().__init__(space, frame, cfg, in_ch)
         d = self.pose_dim
-        self.denoiser = SkipMLP(cfg.embed + d + cfg.time_embed + len(CHAINS) + d, d, cfg.hidden)
+        window = 3 if cfg.window_input else 0  # the window's centre and half-side
+        self.denoiser = SkipMLP(cfg.embed + d + cfg.time_embed + len(CHAINS) + d + window, d,
+                                cfg.hidden)
         # the noise's scale per latent pose dimension: yaw_noise on the periodic (yaw) ones
         per = self.latent_periodic[:d] | self.latent_periodic[d:]
         self.noise_scale = torch.where(per, cfg.yaw_noise, 1.0)
@@ -135,9 +137,11 @@ class C3DMPolicy(Policy):
         a_in = a_t
         if self.cfg.constrain == "zoom":
             a_in = torch.cat([ctx.xy_global_to_window(a_t[:, :2], g, c, half), a_t[:, 2:]], 1)
-        x = torch.cat([emb, a_in, timestep_encoding(t, self.cfg.time_embed),
-                       F.one_hot(chain, len(CHAINS)).float(), cond], 1)
-        return self.denoiser(x)
+        parts = [emb, a_in, timestep_encoding(t, self.cfg.time_embed),
+                 F.one_hot(chain, len(CHAINS)).float(), cond]
+        if self.cfg.window_input:
+            parts.append(torch.cat([c, half[:, None]], 1))
+        return self.denoiser(torch.cat(parts, 1))
 
     # --- training ---------------------------------------------------------------------------
     def compute_loss(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
