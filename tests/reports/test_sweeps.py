@@ -75,7 +75,7 @@ def test_a_sweep_of_includes_only_runs_exactly_its_includes():
                                            ("precision-check", 8), ("sim-gap-study", 192),
                                            ("budgets-baselines", 51),
                                            ("sample-efficiency-study", 64),
-                                           ("timesteps-study", 30), ("drift-study", 20),
+                                           ("timesteps-study", 30), ("drift-study", 25),
                                            ("distractors-study", 30), ("sweeping-check", 6),
                                            ("c3dm-seed-check", 10), ("precision-study", 36),
                                            ("budgets-precision", 90),

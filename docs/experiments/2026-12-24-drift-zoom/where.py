@@ -46,11 +46,15 @@ for r in episodes:
         rad = radius[r["episode"]["seed"]][chain]
         band = next(i for i in range(len(edges) - 1) if edges[i] <= rad < edges[i + 1])
         out[name, chain][band].append(r["episode"][f"{chain}_pos_err_cm"])
+        if chain == "pick":
+            out[name, "success (%, by the pick's band)"][band].append(
+                100.0 * r["episode"]["success"])
 
 head = " | ".join(f"{edges[i]}-{edges[i + 1]}" for i in range(len(edges) - 1))
 print(f"| variant | pose | median error (cm) by the target's distance from the centre: {head} |")
 print("|---|---|" + "---|" * (len(edges) - 1))
 for (name, chain), bands in sorted(out.items()):
-    cells = [f"{statistics.median(bands[i]):.2f} (n={len(bands[i])})" if bands[i] else "-"
+    stat = statistics.mean if chain.startswith("success") else statistics.median
+    cells = [f"{stat(bands[i]):.2f} (n={len(bands[i])})" if bands[i] else "-"
              for i in range(len(edges) - 1)]
     print(f"| {name} | {chain} | " + " | ".join(cells) + " |")
