@@ -78,6 +78,7 @@ def test_a_sweep_of_includes_only_runs_exactly_its_includes():
                                            ("timesteps-study", 30), ("drift-study", 25),
                                            ("distractors-study", 30), ("sweeping-check", 6),
                                            ("c3dm-seed-check", 10), ("precision-study", 54),
+                                           ("drift-k-check", 6), ("drift-window-check", 6),
                                            ("budgets-precision", 90),
                                            ("sim-gap-train-noise", 24), ("sweeping-zoom", 12),
                                            ("sweeping-budgets", 12), ("methods-by-task-study", 35)])
