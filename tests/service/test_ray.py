@@ -111,7 +111,9 @@ def test_sweep_on_ray_with_a_cancel_and_a_killed_worker(ray_app):
 
 def test_a_restarted_coordinator_reattaches_to_a_ray_run(ray_app, ray_cluster):
     app = ray_app()
-    sweep = _post(app, "/sweeps", {"name": "reattach", "base": {**TINY, "epochs": 40}})
+    # long enough to be still training after the close and the poll below on a fast machine
+    # (40 epochs finished in between there)
+    sweep = _post(app, "/sweeps", {"name": "reattach", "base": {**TINY, "epochs": 400}})
     run, token = wait_for(lambda: _training_run(app, sweep["id"]), 180, 0.2, "training")
     app.close(kill_workers=False)  # the coordinator goes; the run goes on on the cluster
     app.executor.close()
