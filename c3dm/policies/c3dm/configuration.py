@@ -53,17 +53,12 @@ class C3DMSettings(PolicySettings):
                               json_schema_extra={KEYLESS: True})
 
     @model_validator(mode="after")
-    def _feature_zoom(self):
-        if self.zoom_space == "features" and self.constrain != "zoom":
-            raise ValueError(f"zoom_space='features' needs constrain='zoom' (got constrain="
-                             f"{self.constrain!r}: the mask has no zoom)")
-        return self
-
-    @model_validator(mode="after")
-    def _window_input(self):
-        if self.window_input and self.constrain != "zoom":
-            raise ValueError("window_input=True needs constrain='zoom' (the mask's view and "
-                             "pose are in the image's frame already)")
+    def _zoom_only(self):
+        """Settings that only the zoom has: the mask's view is the whole image, in its frame."""
+        for name, value in (("zoom_space", "features"), ("window_input", True)):
+            if getattr(self, name) == value and self.constrain != "zoom":
+                raise ValueError(f"{name}={value!r} needs constrain='zoom' (got constrain="
+                                 f"{self.constrain!r}: the mask has no zoom)")
         return self
 
     @model_validator(mode="after")
