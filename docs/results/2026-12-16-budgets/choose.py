@@ -71,10 +71,12 @@ for (method, version, task), by in sorted(cells.items()):
     med = {e: statistics.mean(v.values()) for e, v in by.items()}
     best = max(med.values())
     chosen = min(e for e, m in med.items() if m == best)
-    # a budget not run can only change the choice if it is shorter than the chosen one or the
-    # mean is below 100 % (a longer one can at best tie, and a tie goes to the smaller)
+    # a candidate with fewer seeds than the others can only change the choice if it is
+    # shorter than the chosen one or the mean is below 100 % (a longer one can at best tie,
+    # and a tie goes to the smaller); budgets that are no candidate of this cell (no row at
+    # all) are not flagged: the rows cannot tell a budget not posted from one not run
     n = max(len(v) for v in by.values())
-    missing = [e for e in budgets if len(by.get(e, {})) < n and (e < chosen or best < 1)]
+    missing = [e for e in by if len(by[e]) < n and (e < chosen or best < 1)]
 
     row_cells = []
     for e in budgets:
