@@ -77,7 +77,7 @@ def test_a_sweep_of_includes_only_runs_exactly_its_includes():
                                            ("sample-efficiency-study", 64),
                                            ("timesteps-study", 30), ("drift-study", 25),
                                            ("distractors-study", 30), ("sweeping-check", 6),
-                                           ("c3dm-seed-check", 10), ("precision-study", 78),
+                                           ("c3dm-seed-check", 10), ("precision-study", 90),
                                            ("drift-k-check", 6), ("drift-window-check", 6),
                                            ("budgets-precision", 90),
                                            ("sim-gap-train-noise", 24), ("sweeping-zoom", 12),
