@@ -15,9 +15,9 @@ Without arguments it reads this folder's rows; ``docs/results/2026-12-18-budgets
 uses it on its own rows.
 """
 
+import argparse
 import json
 import statistics
-import sys
 from collections import defaultdict
 from pathlib import Path
 
@@ -25,7 +25,10 @@ from c3dm.methods import method as method_of
 from c3dm.methods import methods
 from reports.rows import flat_items
 
-paths = [Path(p) for p in sys.argv[1:]] or [Path(__file__).with_name("rows.jsonl")]
+_ap = argparse.ArgumentParser(description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+_ap.add_argument("rows", nargs="*", type=Path, help="result-row files (default: this folder's)")
+paths = _ap.parse_args().rows or [Path(__file__).with_name("rows.jsonl")]
 rows = [row for path in paths for row in map(json.loads, path.read_text().splitlines())
         if row.get("kind") == "run"]
 

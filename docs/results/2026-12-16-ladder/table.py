@@ -9,15 +9,19 @@ A run belongs to the include whose resolved spec (``c3dm.spec.resolve``) it has,
 (fields added since it was recorded read at their defaults: ``as_resolved_now``).
 """
 
+import argparse
 import json
 import statistics
-import sys
 from pathlib import Path
 
 from c3dm.spec import as_resolved_now, resolve
 
 here = Path(__file__).parent
-rows_path = Path(sys.argv[1]) if len(sys.argv) > 1 else here / "rows.jsonl"
+_ap = argparse.ArgumentParser(description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+_ap.add_argument("rows", nargs="?", type=Path, default=here / "rows.jsonl",
+                 help="result-row file (default: this folder's)")
+rows_path = _ap.parse_args().rows
 sweep = json.loads((here / "sweep.json").read_text())
 runs = [r for r in map(json.loads, rows_path.read_text().splitlines()) if r.get("kind") == "run"]
 LABELS = {"t_min": "t floor", "t_power": "t = u^p", "chain_input": "chain",

@@ -13,9 +13,9 @@ run key in their ``metrics.json``); ``ROWS``: result-row files; every hang-cup r
 is read. Prints a markdown table.
 """
 
+import argparse
 import json
 import math
-import sys
 from collections import defaultdict
 from pathlib import Path
 
@@ -106,4 +106,9 @@ def main(data: Path, row_files: list[Path]) -> None:
 
 
 if __name__ == "__main__":
-    main(Path(sys.argv[1]), [Path(p) for p in sys.argv[2:]])
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("data_dir", type=Path, help="the coordinator's data folder")
+    ap.add_argument("rows", nargs="+", type=Path, help="result-row files")
+    args = ap.parse_args()
+    main(args.data_dir, args.rows)

@@ -11,9 +11,9 @@ modulo the yaw's period in the action space (the spatula's, 180 deg). Prints the
 DATA_DIR is the coordinator's data folder (the runs' folders and the model cache).
 """
 
+import argparse
 import json
 import statistics
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +23,12 @@ from c3dm.frames import LAYOUT
 from c3dm.policies import load_policy
 from workers.evaluate import make_env
 
-data, *run_ids = sys.argv[1:]
+_ap = argparse.ArgumentParser(description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+_ap.add_argument("data", help="the coordinator's data folder")
+_ap.add_argument("run_ids", nargs="+", metavar="RUN_ID")
+_args = _ap.parse_args()
+data, run_ids = _args.data, _args.run_ids
 for run_id in run_ids:
     run = Path(data) / "runs" / run_id
     r = json.loads((run / "spec.json").read_text())

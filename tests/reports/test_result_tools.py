@@ -1,0 +1,70 @@
+"""The analysis scripts beside the committed results run as a user runs them (a subprocess, over
+the committed rows), answer ``--help``, and agree with what the studies and their write-ups say:
+the study sweeps run each method at the budget the budgets' rule chooses from the budgets rows,
+and a RUN.md's headline cell is what ``cells.py`` computes from the rows beside it."""
+
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+RESULTS = ROOT / "docs" / "results"
+TOOLS = sorted(RESULTS.glob("**/*.py"))
+
+
+def tool(script: Path, *args: str) -> str:
+    proc = subprocess.run([sys.executable, str(script), *args], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout
+
+
+def test_there_are_tools():
+    assert {p.name for p in TOOLS} >= {"cells.py", "choose.py", "errors.py"}
+
+
+@pytest.mark.parametrize("script", TOOLS, ids=lambda p: str(p.relative_to(RESULTS)))
+def test_every_tool_answers_help(script):
+    out = tool(script, "--help")
+    assert out.startswith("usage:") and len(out.splitlines()) > 3
+
+
+def chosen_budgets(*rows: Path) -> dict[tuple[str, str], int]:
+    """``choose.py``'s table as {(method, task): chosen epochs}, for the plain candidates (a
+    candidate named by a setting, e.g. ``ibc, policy.bounds=...``, is left out)."""
+    out = {}
+    for line in tool(RESULTS / "2026-12-16-budgets" / "choose.py", *map(str, rows)).splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if len(cells) > 3 and (m := re.fullmatch(r"\*\*(\d+)\*\*.*", cells[-1])) \
+                and "," not in cells[0]:
+            out[cells[0], cells[2]] = int(m.group(1))
+    return out
+
+
+def include_method(include: dict) -> str:
+    return "c3dm-mask" if include.get("constrain") == "mask" else include["method"]
+
+
+@pytest.mark.parametrize("study", ["precision-study", "sim-gap-study"])
+def test_precision_studies_run_at_the_budgets_the_rule_chose(study):
+    chosen = chosen_budgets(RESULTS / "2026-12-18-precision" / "rows-budgets.jsonl")
+    assert len(chosen) == 15  # five methods x three tasks
+    sweep = json.loads((ROOT / "sweeps" / f"{study}.json").read_text())
+    for include in sweep["include"]:
+        key = include_method(include), include["task"]
+        assert include["epochs"] == chosen[key], (key, include)
+
+
+def test_a_headline_cell_is_what_its_rows_give():
+    folder = RESULTS / "2026-12-18-precision"
+    table = tool(RESULTS / "cells.py", str(folder / "rows.jsonl"), "--by",
+                 "method,constrain,task,task_form")
+    line = next(x for x in table.splitlines() if "| c3dm | zoom | kitting-part | paper |" in x)
+    mean, interval = [c.strip() for c in line.strip("|").split("|")][4:6]
+    lo, hi = interval.strip("[]").split(", ")
+    assert f"**{mean}** [{lo}, {hi.removesuffix('.0')}]" in (folder / "RUN.md").read_text()
