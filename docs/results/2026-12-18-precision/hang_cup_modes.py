@@ -10,7 +10,8 @@ pose for the hanger turned by pi); it also checks that the oracle's other-arm po
 
 ``DATA_DIR``: the coordinator's data folder that ran the rows (its run folders, found by the
 run key in their ``metrics.json``); ``ROWS``: result-row files; every hang-cup run among them
-is read. Prints a markdown table.
+is read. Prints a markdown table, a line per cell (``--by``: the spec fields that name one,
+default ``method,task_form``; e.g. ``method,eval_backend,eval_depth_noise`` for the sim gap).
 """
 
 import argparse
@@ -49,7 +50,7 @@ def modes(env: SimEnv) -> tuple[np.ndarray, np.ndarray]:
     return hook, other
 
 
-def main(data: Path, row_files: list[Path]) -> None:
+def main(data: Path, row_files: list[Path], by: tuple[str, ...] = ("method", "task_form")) -> None:
     folders = {}
     for metrics in (data / "runs").glob("*/metrics.json"):
         folder = metrics.parent
@@ -60,7 +61,8 @@ def main(data: Path, row_files: list[Path]) -> None:
         for row in map(json.loads, path.read_text().splitlines()):
             if row.get("kind") == "run" and row["spec"]["task"] == "hang-cup":
                 runs[row["run_key"]] = row
-    cells = defaultdict(list)  # (method, form) -> per-episode (success, mode, pos cm, rot deg)
+    cells = defaultdict(list)  # the --by values -> per-episode (success, mode, pos cm, rot deg,
+    #                                                        pick cm)
     other_ok = defaultdict(int)
     for key, row in sorted(runs.items()):
         s, folder = row["spec"], folders[key]
@@ -76,7 +78,8 @@ def main(data: Path, row_files: list[Path]) -> None:
                 mode = min(err, key=err.get)
                 ref = hook if mode == "hook" else other
                 rot = max(abs(math.degrees(wrap(a[9 + j] - ref[9 + j]))) for j in range(3))
-                cells[s["method"], s["task_form"]].append((e["success"], mode, err[mode], rot))
+                cells[tuple(str(s.get(k)) for k in by)].append(
+                    (e["success"], mode, err[mode], rot, e["pick_pos_err_cm"]))
             if s["seed"] == 0 and not other_ok[s["task_form"], "n"]:  # once a form
                 for e in eps[:20]:
                     env.reset(seed=e["seed"])
@@ -86,11 +89,11 @@ def main(data: Path, row_files: list[Path]) -> None:
                 other_ok[s["task_form"], "n"] = 20
         finally:
             env.close()
-    print("| method | form | episodes | on the other arm | success on the hook / other arm | "
+    print(f"| {' | '.join(by)} | episodes | on the other arm | success on the hook / other arm | "
           "place error to the nearer arm (cm / largest Euler angle, deg; medians): successes | "
-          "failures |")
-    print("|---|---|---|---|---|---|---|")
-    for (method, form), xs in sorted(cells.items()):
+          "failures | pick error of the failures (cm, median) |")
+    print("|---" * (len(by) + 6) + "|")
+    for cell, xs in sorted(cells.items()):
         def med(rows, i):
             return f"{np.median([r[i] for r in rows]):.2f}" if rows else "-"
         ok = [r for r in xs if r[0]]
@@ -98,8 +101,9 @@ def main(data: Path, row_files: list[Path]) -> None:
         by_mode = {m: [r for r in xs if r[1] == m] for m in ("hook", "other")}
         rate = " / ".join(f"{100 * np.mean([r[0] for r in v]):.0f} %" if v else "-"
                           for v in by_mode.values())
-        print(f"| {method} | {form} | {len(xs)} | {100 * len(by_mode['other']) / len(xs):.0f} % "
-              f"| {rate} | {med(ok, 2)} / {med(ok, 3)} | {med(bad, 2)} / {med(bad, 3)} |")
+        print(f"| {' | '.join(cell)} | {len(xs)} | {100 * len(by_mode['other']) / len(xs):.0f} % "
+              f"| {rate} | {med(ok, 2)} / {med(ok, 3)} | {med(bad, 2)} / {med(bad, 3)} "
+              f"| {med(bad, 4)} |")
     for form in ("strict", "paper"):
         if other_ok[form, "n"]:
             print(f"\nThe oracle's other-arm place, {form} form: {other_ok[form]} / 20 succeed.")
@@ -110,5 +114,7 @@ if __name__ == "__main__":
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("data_dir", type=Path, help="the coordinator's data folder")
     ap.add_argument("rows", nargs="+", type=Path, help="result-row files")
+    ap.add_argument("--by", default="method,task_form",
+                    help="the spec fields that name a cell (default: method,task_form)")
     args = ap.parse_args()
-    main(args.data_dir, args.rows)
+    main(args.data_dir, args.rows, tuple(args.by.split(",")))
