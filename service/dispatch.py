@@ -11,8 +11,12 @@ Each pass of its loop (woken by a submit, a cancel or a worker's exit, at the la
    vanished -> retried while fewer than ``max_attempts`` attempts crashed, else failed;
 3. kills the process groups of runs cancelled meanwhile and of runs over their time limit
    (marked failed with error code ``time_limit``);
-4. starts queued runs on free slots, oldest first. A run whose key succeeded meanwhile is
-   linked to that result instead (unless forced); one whose key is running elsewhere waits.
+4. starts queued runs on free slots, in priority order, oldest first. A run whose key
+   succeeded meanwhile is linked to that result instead (unless forced); one whose key is
+   running elsewhere waits. So does one whose model another running run is training (a
+   sweep over evaluation settings: one training, several evaluations) until the model is in
+   the stage cache (for a forced run: until that run ends), instead of holding a slot while
+   its worker waits on the cache's lock: the slot goes to the next run that can start.
    A forced run's worker gets the run's creation time as ``fresh_after``: it reuses no stage
    cache entry built before then (:class:`workers.cache.Cache`), so its stages run again.
 
@@ -32,6 +36,7 @@ import threading
 import time
 from pathlib import Path
 
+from c3dm.spec import SpecError, resolve, stage_keys
 from service.errors import storage_error
 from service.events import T_MAX, clean, finite, number
 from service.executor import Executor, Handle, read_regular
@@ -320,6 +325,7 @@ class Dispatcher:
             return 0
         started = 0
         running_keys = {h.key for h in self.handles.values()}
+        training = {h.model_key for h in self.handles.values() if h.model_key}
         # runs whose key is running elsewhere wait for its result: leave them out here, so
         # thousands of such duplicates never hide the runs queued behind them
         marks = ",".join("?" * len(running_keys))
@@ -337,11 +343,19 @@ class Dispatcher:
                 continue  # the same run is running for another sweep: wait for its result
             if not run["force"] and self._link_existing(run):
                 continue
+            run["model_key"] = _model_key(run["spec"])
+            if run["model_key"] in training and (run["force"] or not self._has_model(run)):
+                continue  # its model is training elsewhere: it would hold a slot on the lock
             if self._start(run):
                 running_keys.add(run["key"])
+                training.add(run["model_key"])
                 free -= 1
                 started += 1
         return started
+
+    def _has_model(self, run: dict) -> bool:
+        """Whether ``run``'s model is in the stage cache (``workers.cache``'s layout)."""
+        return (self.data_dir / "cache" / "models" / run["model_key"]).is_dir()
 
     def _link_waiting(self, c, key: str, result: dict, now: float) -> int:
         """Link every queued, unforced run of ``key`` to ``result`` (``{"id", "dir",
@@ -410,7 +424,7 @@ class Dispatcher:
                                      run["id"]))
                 refresh_sweep(c, run["sweep_id"], now)
             return False
-        h.key = run["key"]
+        h.key, h.model_key = run["key"], run.get("model_key") or _model_key(run["spec"])
         with self.store.tx() as c:
             c.execute("UPDATE attempts SET status = 'running', pid = ?, proc_start = ?, "
                       "started_at = ?, events_offset = ? WHERE id = ?",
@@ -426,7 +440,8 @@ class Dispatcher:
     def recover(self) -> None:
         """Adopt or finish the attempts a previous coordinator left behind; re-queue the rest."""
         rows = self.store.all(
-            "SELECT a.*, r.dir AS run_dir, r.key AS key, r.status AS run_status FROM attempts a "
+            "SELECT a.*, r.dir AS run_dir, r.key AS key, r.spec AS spec, r.status AS run_status "
+            "FROM attempts a "
             "JOIN runs r ON r.id = a.run_id WHERE a.status IN ('starting', 'running')")
         for a in rows:
             pid, start = a["pid"], a["proc_start"]
@@ -441,7 +456,7 @@ class Dispatcher:
             else:
                 self.stats["adopted"] += 1
                 log.info("adopted worker %s of run %s", h.pid or a["token"], a["run_id"])
-            h.key = a["key"]
+            h.key, h.model_key = a["key"], _model_key(a["spec"])
             with self.store.tx() as c:
                 c.execute("UPDATE attempts SET status = 'running', pid = ?, proc_start = ? "
                           "WHERE id = ?", (h.pid or None, h.proc_start or None, a["id"]))
@@ -459,6 +474,15 @@ class Dispatcher:
                 if run_id not in self.handles:
                     c.execute("UPDATE runs SET status = 'queued', queued_at = ? WHERE id = ?",
                               (time.time(), run_id))
+
+
+def _model_key(spec: str | dict) -> str | None:
+    """The model stage's key of a run's stored spec (``c3dm.spec.stage_keys``, as its worker
+    computes it), or None for a spec that no longer resolves (its worker will say why)."""
+    try:
+        return stage_keys(resolve(loads(spec) if isinstance(spec, str) else spec))["model"]
+    except SpecError:
+        return None
 
 
 def _read_metrics(run_dir: Path) -> dict | None:

@@ -102,6 +102,7 @@ class Handle:
     heard_at: float = field(default_factory=time.time)  # the last event or heartbeat
     heard_any: bool = False  # whether it has reported at all (else it is still starting)
     key: str = ""
+    model_key: str | None = None  # the model stage it trains or reuses (c3dm.spec.stage_keys)
     _partial: bytes = field(default=b"", repr=False)
 
     def read_events(self) -> tuple[list[dict], int]:

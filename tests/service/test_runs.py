@@ -35,6 +35,12 @@ def _events(srv, run_id: str) -> list[dict]:
     return srv.get(f"/runs/{run_id}/events?limit=1000")["items"]
 
 
+def _model_done(srv, run_id: str) -> float:
+    """When the run's training ended (its ``stage`` event ``train``: ``done``)."""
+    return next(e["t"] for e in _events(srv, run_id) if e.get("event") == "stage"
+                and e.get("stage") == "train" and e.get("status") == "done")
+
+
 def test_sweep_completes_duplicates_are_reused_and_cli_waits(server, tmp_path):
     srv = server(workers=2)
     body = _sweep("grid", grid={"method": ["c3dm", "conv-mlp"], "drift": [True, False]})
@@ -277,3 +283,28 @@ def test_a_sweep_of_higher_priority_starts_before_the_runs_queued_ahead_of_it(se
     started = {r["spec"]["demos"]: srv.get(f"/runs/{r['id']}")["attempt_list"][0]["started_at"]
                for s in (first, urgent, later) for r in srv.runs(s["id"])}
     assert sorted(started, key=started.get) == [4, 8, 7, 5, 6]
+
+
+def test_a_run_whose_model_is_training_elsewhere_gives_its_slot_to_the_next(server):
+    """Two workers: a sweep evaluates one model two ways (``eval_episodes`` 2 and 3: one
+    training), posted before a second sweep's run on other demonstrations. While the model
+    trains, the second evaluation does not take the free slot to wait on the cache's lock
+    (it starts once the model is in the cache, and reuses it); the other sweep's run does."""
+    srv = server(workers=2)
+    _, _, shared = srv.post("/sweeps", _sweep("shared", epochs=25,
+                                              grid={"eval_episodes": [2, 3]}), expect=201)
+    _, _, other = srv.post("/sweeps", _sweep("other", grid={"demos": [7]}), expect=201)
+    for sweep in (shared, other):
+        srv.wait_sweep(sweep["id"], 240)
+    runs = {r["spec"]["eval_episodes"]: srv.get(f"/runs/{r['id']}")
+            for r in srv.runs(shared["id"])}
+    alone = srv.get(f"/runs/{srv.runs(other['id'])[0]['id']}")
+
+    def started(run):
+        return run["attempt_list"][0]["started_at"]
+
+    assert started(runs[2]) < started(alone) < started(runs[3])
+    assert started(runs[3]) >= _model_done(srv, runs[2]["id"])
+    train = [e for e in _events(srv, runs[3]["id"])
+             if e.get("event") == "stage" and e.get("stage") == "train"]
+    assert [e["status"] for e in train] == ["cached"], train
