@@ -139,6 +139,7 @@ class Dispatcher:
         self._thread: threading.Thread | None = None
         self._resume_at = 0.0
         self.stats = {"started": 0, "retried": 0, "adopted": 0}
+        self._model_keys: dict[str, str | None] = {}  # queued run id -> its model's key
 
     # -- lifecycle ------------------------------------------------------------------------
     def start(self) -> None:
@@ -343,7 +344,9 @@ class Dispatcher:
                 continue  # the same run is running for another sweep: wait for its result
             if not run["force"] and self._link_existing(run):
                 continue
-            run["model_key"] = _model_key(run["spec"])
+            if run["id"] not in self._model_keys:  # resolved once a run, not every pass
+                self._model_keys[run["id"]] = _model_key(run["spec"])
+            run["model_key"] = self._model_keys[run["id"]]
             if run["model_key"] in training and (run["force"] or not self._has_model(run)):
                 continue  # its model is training elsewhere: it would hold a slot on the lock
             if self._start(run):
@@ -424,7 +427,8 @@ class Dispatcher:
                                      run["id"]))
                 refresh_sweep(c, run["sweep_id"], now)
             return False
-        h.key, h.model_key = run["key"], run.get("model_key") or _model_key(run["spec"])
+        h.key = run["key"]
+        h.model_key = self._model_keys.pop(run["id"], None) or _model_key(run["spec"])
         with self.store.tx() as c:
             c.execute("UPDATE attempts SET status = 'running', pid = ?, proc_start = ?, "
                       "started_at = ?, events_offset = ? WHERE id = ?",
@@ -481,7 +485,7 @@ def _model_key(spec: str | dict) -> str | None:
     computes it), or None for a spec that no longer resolves (its worker will say why)."""
     try:
         return stage_keys(resolve(loads(spec) if isinstance(spec, str) else spec))["model"]
-    except SpecError:
+    except (SpecError, KeyError, TypeError, ValueError):
         return None
 
 
