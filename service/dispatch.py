@@ -36,7 +36,7 @@ import threading
 import time
 from pathlib import Path
 
-from c3dm.spec import SpecError, resolve, stage_keys
+from c3dm.spec import resolve, stage_keys
 from service.errors import storage_error
 from service.events import T_MAX, clean, finite, number
 from service.executor import Executor, Handle, read_regular
@@ -485,7 +485,7 @@ def _model_key(spec: str | dict) -> str | None:
     computes it), or None for a spec that no longer resolves (its worker will say why)."""
     try:
         return stage_keys(resolve(loads(spec) if isinstance(spec, str) else spec))["model"]
-    except (SpecError, KeyError, TypeError, ValueError):
+    except (KeyError, TypeError, ValueError):  # c3dm.spec.SpecError is a ValueError
         return None
 
 
