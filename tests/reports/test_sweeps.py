@@ -72,7 +72,7 @@ def test_a_sweep_of_includes_only_runs_exactly_its_includes():
 
 @pytest.mark.parametrize(("name", "runs"), [("baselines-study", 15), ("c3dm-ladder", 78),
                                            ("budgets", 48), ("feature-zoom-check", 12),
-                                           ("feature-zoom-study", 6),
+                                           ("feature-zoom-study", 12),
                                            ("precision-check", 8), ("sim-gap-study", 204),
                                            ("budgets-baselines", 51),
                                            ("sample-efficiency-study", 64),
