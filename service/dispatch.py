@@ -335,6 +335,10 @@ class Dispatcher:
                                 f"runs WHERE status = 'queued'{waiting} ORDER BY priority "
                                 "DESC, queued_at, seq LIMIT ?",
                                 (*running_keys, free + 50))
+        # keep the model keys of the runs at the queue's head only (a cancelled or linked
+        # run's entry would stay for the coordinator's lifetime)
+        self._model_keys = {r["id"]: self._model_keys[r["id"]] for r in queued
+                            if r["id"] in self._model_keys}
         for run in queued:
             if free <= 0:
                 break
