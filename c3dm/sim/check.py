@@ -77,14 +77,18 @@ GRIPPER_AXES = ("x", "y", "z")  # gripper frame (c3dm.sim.gripper): pads, closin
 def offset_action(action: np.ndarray, stage: str, axis: str, d: float) -> np.ndarray:
     """``action`` with its ``stage`` pose (``pick`` | ``place``) moved ``d`` metres along
     ``axis`` of the gripper's frame at that pose (``x``: the pads' width, ``y``: the closing
-    axis, ``z``: the approach axis)."""
+    axis, ``z``: the approach axis), or along the world's vertical (``up``: the pose's
+    height)."""
     from c3dm.sim.geometry import euler_zxy_to_quat, rotate
 
-    if stage not in ("pick", "place") or axis not in GRIPPER_AXES:
-        raise ValueError(f"stage must be pick or place and axis one of x, y, z; got "
+    if stage not in ("pick", "place") or axis not in (*GRIPPER_AXES, "up"):
+        raise ValueError(f"stage must be pick or place and axis one of x, y, z, up; got "
                          f"{stage!r}, {axis!r}")
     a = np.array(action, np.float64)
     k = 0 if stage == "pick" else 6
+    if axis == "up":
+        a[k + 2] += d
+        return a
     unit = np.eye(3)[GRIPPER_AXES.index(axis)]
     a[k:k + 3] += d * rotate(euler_zxy_to_quat(*a[k + 3:k + 6]), unit)
     return a

@@ -50,12 +50,18 @@ def modes(env: SimEnv) -> tuple[np.ndarray, np.ndarray]:
     return hook, other
 
 
-def main(data: Path, row_files: list[Path], by: tuple[str, ...] = ("method", "task_form")) -> None:
+def run_folders(data: Path) -> dict[str, Path]:
+    """The run folders under ``data`` that have rollouts and episodes, by run key."""
     folders = {}
     for metrics in (data / "runs").glob("*/metrics.json"):
         folder = metrics.parent
         if (folder / "rollouts.mcap").exists() and (folder / "episodes.jsonl").exists():
             folders[json.loads(metrics.read_text())["run_key"]] = folder
+    return folders
+
+
+def main(data: Path, row_files: list[Path], by: tuple[str, ...] = ("method", "task_form")) -> None:
+    folders = run_folders(data)
     runs = {}
     for path in row_files:
         for row in map(json.loads, path.read_text().splitlines()):

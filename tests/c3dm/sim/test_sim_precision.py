@@ -195,6 +195,12 @@ def test_offset_action_moves_along_the_gripper_axes_and_forms_are_checked():
     np.testing.assert_allclose(offset_action(a, "pick", "y", 0.01)[:3], (-0.01, 0.0, 0.0),
                                atol=1e-12)
     np.testing.assert_allclose(offset_action(a, "place", "z", 0.01)[6:9], (0.0, 0.0, 0.01))
+    b = a.copy()
+    b[9:12] = (0.3, -0.9, 0.8)  # a tilted place (hang-cup's): "up" is the world's vertical
+    np.testing.assert_allclose(offset_action(b, "place", "up", 0.01)[6:9], (0.0, 0.0, 0.01))
+    np.testing.assert_array_equal(offset_action(b, "place", "up", 0.01)[:6], b[:6])
+    with pytest.raises(ValueError, match="x, y, z, up"):
+        offset_action(a, "place", "down", 0.01)
     with pytest.raises(ValueError, match="valid forms: strict, paper"):
         make_episodes("hang-cup", form="loose")
     with pytest.raises(ValueError, match="valid forms"):
