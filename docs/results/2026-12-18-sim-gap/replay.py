@@ -78,8 +78,9 @@ def main(data: Path, row_files: list[Path], demos: int, variants: tuple[str, ...
                     env.reset(seed=e["seed"])
                     hook, other = modes(env)
                     ref = min((hook, other), key=lambda t: np.linalg.norm(a[6:9] - t[6:9]))
-                    for v in variants:
-                        env.reset(seed=e["seed"])
+                    for i, v in enumerate(variants):
+                        if i:  # the first variant runs on the reset that found the modes
+                            env.reset(seed=e["seed"])
                         ok = bool(env.step(variant(v, a, ref))[4]["success"])
                         wins[src, v, b].append(ok)
                         if v == "place height":
