@@ -351,11 +351,13 @@ class Dispatcher:
             if run["id"] not in self._model_keys:  # resolved once a run, not every pass
                 self._model_keys[run["id"]] = _model_key(run["spec"])
             run["model_key"] = self._model_keys[run["id"]]
-            if run["model_key"] in training and (run["force"] or not self._has_model(run)):
+            if run["model_key"] and run["model_key"] in training and (
+                    run["force"] or not self._has_model(run)):
                 continue  # its model is training elsewhere: it would hold a slot on the lock
             if self._start(run):
                 running_keys.add(run["key"])
-                training.add(run["model_key"])
+                if run["model_key"]:
+                    training.add(run["model_key"])
                 free -= 1
                 started += 1
         return started
@@ -432,7 +434,7 @@ class Dispatcher:
                 refresh_sweep(c, run["sweep_id"], now)
             return False
         h.key = run["key"]
-        h.model_key = self._model_keys.pop(run["id"], None) or _model_key(run["spec"])
+        h.model_key = run["model_key"]  # resolved by _fill
         with self.store.tx() as c:
             c.execute("UPDATE attempts SET status = 'running', pid = ?, proc_start = ?, "
                       "started_at = ?, events_offset = ? WHERE id = ?",

@@ -105,7 +105,8 @@ def _run(spec: dict, out: str, cache: str, token: str, attempt_id: int, supervis
             metrics = execute(spec, out, cache, emit, fresh_after)
         result = {"rc": 0, "metrics": metrics}
     except SpecError as exc:
-        emit({"event": "error", "t": time.time(), "message": f"bad spec: {exc.details}"})
+        emit({"event": "error", "t": time.time(), "reason": "invalid_spec",
+              "message": f"bad spec: {exc.details}"})
         result = {"rc": 2, "metrics": None}
     except Exception as exc:  # the run failed: logged in its folder and its error event
         result = {"rc": 1, "metrics": None, "error": f"{type(exc).__name__}: {exc}"}

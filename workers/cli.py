@@ -12,6 +12,7 @@ import json
 import os
 import sys
 import threading
+import time
 
 DEFAULT_CACHE = "var/cache"
 
@@ -109,7 +110,12 @@ def cmd_run(args) -> int:
         resolve(data)
     except SpecError as exc:
         lines = "\n".join(f"  {d['path']}: {d['message']}" for d in exc.details)
-        raise UsageError(f"invalid run spec {args.spec}:\n{lines}") from None
+        message = f"invalid run spec {args.spec}:\n{lines}"
+        if args.json or not sys.stdout.isatty():  # the coordinator reads why from the events
+            print(json.dumps({"event": "error", "t": round(time.time(), 3), "run": "",
+                              "reason": "invalid_spec", "message": message[:10_000]}),
+                  flush=True)
+        raise UsageError(message) from None
     from workers.run import execute, heartbeat
 
     as_json = args.json or not sys.stdout.isatty()

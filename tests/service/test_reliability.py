@@ -284,3 +284,31 @@ def test_thousands_of_queued_duplicates_drain_at_once(app_server):
     linked = db.execute("SELECT count(*) FROM runs WHERE reused_from = ?", (run["id"],))
     assert linked.fetchone()[0] == 5000
     db.close()
+
+
+def test_runs_whose_stored_specs_no_longer_resolve_start_and_fail_with_the_reason(app_server):
+    """Two queued runs whose stored specs name a method this code does not have (renamed
+    since they were queued) have no model key: one dispatcher pass starts both, and each
+    fails with its worker's reason."""
+    app = app_server(workers=2, dispatch=False)
+    _, _, created = call(app.base, "POST", "/sweeps", {"name": "stale", "base": TINY,
+                                                      "seeds": [0, 1]})
+    runs = call(app.base, "GET", f"/sweeps/{created['id']}/runs")[2]["items"]
+    with app.store.tx() as c:
+        for r in runs:
+            c.execute("UPDATE runs SET spec = ? WHERE id = ?",
+                      (json.dumps({**r["spec"], "method": "renamed-method"}), r["id"]))
+    with app.dispatcher._lock:
+        assert app.dispatcher._fill() == 2
+
+    def finished():
+        with app.dispatcher._lock:
+            app.dispatcher._reap()
+        return not app.dispatcher.handles
+
+    wait_for(finished, 120, what="both workers to exit")
+    for r in runs:
+        run = call(app.base, "GET", f"/runs/{r['id']}")[2]
+        assert run["status"] == "failed", run["status"]  # not retried: it cannot succeed
+        assert run["error"]["code"] == "invalid_spec", run["error"]
+        assert "method: unknown method" in run["error"]["message"], run["error"]

@@ -159,9 +159,13 @@ def test_a_tiny_run_on_a_simulated_task(tmp_path):
 
 
 def test_bad_spec_is_one_line_naming_the_field(tmp_path):
-    proc, _ = c3dm_run(tmp_path, {**TINY, "constrain": "mask", "method": "ibc"}, "bad",
-                       check=False)
+    proc, events = c3dm_run(tmp_path, {**TINY, "constrain": "mask", "method": "ibc"}, "bad",
+                            check=False)
     assert proc.returncode == 2 and "constrain" in proc.stderr and "Traceback" not in proc.stderr
+    # stdout is not a terminal: the reason is an event too, the one a coordinator reads
+    [error] = events
+    assert error["event"] == "error" and error["reason"] == "invalid_spec", error
+    assert "constrain" in error["message"]
     assert not (tmp_path / "bad").exists()
 
 
