@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 from c3dm.errors import UsageError
+from c3dm.vocab import RUN_STATUSES
 
 SERVE_HELP = """Start the coordinator: the JSON API, the SQLite store and the local workers.
 
@@ -111,6 +112,13 @@ def register(commands, bench) -> None:
                    help="a retried submit with the same key returns the first sweep")
     common(q)
     q.set_defaults(handler=cmd_submit)
+    q = sub.add_parser("list", help="the coordinator's sweeps, newest first: id, status, "
+                       "runs, name")
+    q.add_argument("--status", default=None, choices=RUN_STATUSES,
+                   help="only the sweeps in this status")
+    q.add_argument("--limit", type=int, default=20, help="how many, 1 to 1000 (default 20)")
+    common(q)
+    q.set_defaults(handler=cmd_list)
     q = sub.add_parser("status", help="a sweep's counts by status, progress and ETA")
     q.add_argument("id")
     common(q)
@@ -390,6 +398,25 @@ def _follow(client, sweep_id: str) -> dict:
             s = _patient(client.get, FOLLOW_PATIENCE, f"/sweeps/{sweep_id}")
     finally:
         bar.close()
+
+
+def cmd_list(args) -> int:
+    if not 1 <= args.limit <= 1000:
+        raise UsageError(f"--limit is 1 to 1000, got {args.limit}")
+    query = f"?limit={args.limit}" + (f"&status={args.status}" if args.status else "")
+    page = _call(_client(args).get, f"/sweeps{query}")
+    if args.json:
+        print(json.dumps(page))
+        return 0
+    for s in page["items"]:
+        when = time.strftime("%Y-%m-%d %H:%M", time.localtime(s["created_at"]))
+        print(f"{s['id']}  {s['status']:<9}  {s['runs_total']:>5} runs ({s['runs_reused']} "
+              f"reused)  {when}  {s['name']}")
+    if not page["items"]:
+        print("no sweeps" + (f" {args.status}" if args.status else ""))
+    elif page.get("next_cursor"):
+        print(f"(more: --limit {min(1000, 2 * args.limit)})")
+    return 0
 
 
 def cmd_status(args) -> int:

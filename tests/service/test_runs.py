@@ -77,6 +77,12 @@ def test_sweep_completes_duplicates_are_reused_and_cli_waits(server, tmp_path):
     status = subprocess.run([sys.executable, "-m", "c3dm_cli", "sweep", "status", third["id"],
                              "--server", srv.base], capture_output=True, text=True, timeout=60)
     assert status.returncode == 0 and "succeeded" in status.stdout
+    listed = subprocess.run([sys.executable, "-m", "c3dm_cli", "sweep", "list", "--limit", "2",
+                             "--server", srv.base], capture_output=True, text=True, timeout=60)
+    assert listed.returncode == 0, listed.stderr
+    lines = listed.stdout.splitlines()  # newest first, then the hint that there are more
+    assert [ln.split()[0] for ln in lines[:2]] == [third["id"], second["id"]], lines
+    assert "3 runs (3 reused)" in lines[0] and "--limit 4" in lines[2], lines
     _, _, forced = srv.post("/sweeps", {**body, "force": True}, expect=201)
     assert forced["runs_new"] == 3
     srv.post(f"/sweeps/{forced['id']}/cancel", expect=200)
