@@ -350,7 +350,9 @@ def _line(s: dict) -> str:
     eta = s.get("eta_s")
     eta_txt = f", ETA {_fmt_s(eta)}" if eta else ""
     prog = f" {100 * s['progress']:.0f} %" if "progress" in s else ""
-    return f"{s['id']} {s['name']!r}: {s['status']}{prog} ({counts or 'no runs'}{eta_txt})"
+    prio = f"; priority {s['priority']}" if s.get("priority") else ""
+    return (f"{s['id']} {s['name']!r}: {s['status']}{prog} ({counts or 'no runs'}{eta_txt})"
+            f"{prio}")
 
 
 def _fmt_s(seconds: float) -> str:
@@ -443,7 +445,7 @@ def cmd_retry(args) -> int:
 
 def cmd_priority(args) -> int:
     s = _call(_client(args).post, f"/sweeps/{args.id}/priority", {"priority": args.priority})
-    print(json.dumps(s) if args.json else f"{_line(s)}; priority {s['priority']}")
+    print(json.dumps(s) if args.json else _line(s) + ("" if s["priority"] else "; priority 0"))
     return 0
 
 
