@@ -39,7 +39,7 @@ from pathlib import Path
 from c3dm.spec import resolve, stage_keys
 from service.errors import storage_error
 from service.events import T_MAX, clean, finite, number
-from service.executor import Executor, Handle, read_regular
+from service.executor import Executor, Handle, has_model, read_regular
 from service.results import find_result
 from service.store import Store, dumps, loads, refresh_sweep
 
@@ -352,7 +352,7 @@ class Dispatcher:
                 self._model_keys[run["id"]] = _model_key(run["spec"])
             run["model_key"] = self._model_keys[run["id"]]
             if run["model_key"] and run["model_key"] in training and (
-                    run["force"] or not self._has_model(run)):
+                    run["force"] or not has_model(self.executor.cache_dir, run["model_key"])):
                 continue  # its model is training elsewhere: it would hold a slot on the lock
             if self._start(run):
                 running_keys.add(run["key"])
@@ -361,10 +361,6 @@ class Dispatcher:
                 free -= 1
                 started += 1
         return started
-
-    def _has_model(self, run: dict) -> bool:
-        """Whether ``run``'s model is in the stage cache (``workers.cache``'s layout)."""
-        return (self.data_dir / "cache" / "models" / run["model_key"]).is_dir()
 
     def _link_waiting(self, c, key: str, result: dict, now: float) -> int:
         """Link every queued, unforced run of ``key`` to ``result`` (``{"id", "dir",

@@ -126,7 +126,16 @@ class Handle:
         return events, self.offset + end
 
 
+def has_model(cache_dir: Path, model_key: str) -> bool:
+    """Whether the stage cache at ``cache_dir`` holds a finished model of ``model_key``
+    (``workers.cache``'s layout, ``ROOT/models/<key>/``, published in one rename; spelled
+    here because the service does not import the workers)."""
+    return (Path(cache_dir) / "models" / model_key).is_dir()
+
+
 class Executor(Protocol):
+    cache_dir: Path  # the stage cache its workers build and read
+
     def start(self, run_id: str, attempt_id: int, token: str, spec: dict, run_dir: Path,
               slot: int, on_exit, fresh_after: float | None = None) -> Handle:
         """Start the attempt; ``fresh_after`` (a forced run's creation time): the worker
