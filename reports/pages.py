@@ -242,7 +242,7 @@ def sweep_page(sweep: dict, rows: Sequence[dict], links: Links | None = None,
     if rep.tables:
         title = escape(T._metric_title(rep.layout.metric))
         b.append(f"<p><small>Cells: mean ± std over seeds of {title}"
-                 " (n finished runs; n/m where m are planned); bold: the best of each column; "
+                 f" (n finished runs; n/m where m are planned); {escape(T.best_note(rep.tables))}; "
                  "hover a cell for its 95 % bootstrap interval (over seeds and episodes)."
                  "</small></p>")
     b.append("<h2>Plots</h2>")

@@ -115,6 +115,8 @@ def value_label(axis: str, v: Any) -> str:
 
 
 def axes_title(axes: Sequence[str]) -> str:
+    """The header of labelled axes, in :func:`label`'s order (the method first)."""
+    axes = sorted(axes, key=lambda a: a != "method")  # stable: the others keep their order
     names = ["model" if a == "method" and "constrain" in axes else a for a in axes
              if not (a == "constrain" and "method" in axes)]
     return " · ".join(names) if names else ""

@@ -17,7 +17,10 @@ Layout (:func:`layout`):
 
 Each cell shows "mean ± std (n)" (n = finished runs; success in %), the best cell of each
 column in bold (highest, or lowest for errors and times; ties all bold). Under each column the
-best cell is compared with the runner-up (:func:`reports.stats.compare`).
+best cell is compared with the runner-up (:func:`reports.stats.compare`). Where the rows name
+a model (``method``, ``constrain``) that varies *and* other axes (a task), "best" and the
+comparison are among the rows that share the other axes (:func:`row_groups`): a model is
+compared with the other models on its task, not with itself on another task.
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ from reports.stats import (
 )
 
 DEFAULT_METRIC = "success_rate"
+MODEL_AXES = ("method", "constrain")
 
 
 def _as_list(v) -> list[str]:
@@ -153,6 +157,35 @@ class Table:
     def corner(self) -> str:
         return R.axes_title(self.rows_axes) or "runs"
 
+    @property
+    def group_axes(self) -> list[str]:
+        """The row axes that :func:`row_groups` groups by (none: one group)."""
+        model = [i for i, a in enumerate(self.rows_axes) if a in MODEL_AXES]
+        other = [a for a in self.rows_axes if a not in MODEL_AXES]
+        if not model or not other or len({tuple(rk[i] for i in model)
+                                          for rk in self.row_keys}) < 2:
+            return []
+        return other
+
+
+def row_groups(t: Table) -> list[list[tuple]]:
+    """The sets of rows whose cells are compared with each other (in table order): every row,
+    or, for rows of several models on several tasks, each task's rows."""
+    if not t.group_axes:
+        return [list(t.row_keys)]
+    idx = [t.rows_axes.index(a) for a in t.group_axes]
+    groups: dict[tuple, list[tuple]] = {}
+    for rk in t.row_keys:
+        groups.setdefault(tuple(rk[i] for i in idx), []).append(rk)
+    return list(groups.values())
+
+
+def best_note(tables: Sequence[Table]) -> str:
+    """The footer's words for the bold cells."""
+    axes = next((t.group_axes for t in tables if t.group_axes), [])
+    return ("bold: the best of each column" +
+            (f" among the rows of one {R.axes_title(axes)}" if axes else ""))
+
 
 def _metric_title(metric: str) -> str:
     u = unit(metric)
@@ -186,22 +219,28 @@ def build_tables(rows: Sequence[dict], hints: dict | None = None,
 
 
 def _mark_best(t: Table, groups: dict, n_boot: int, seed: int) -> None:
-    sign = 1 if higher_is_better(t.metric) else -1
     for ck in t.col_keys:
-        col = [(rk, t.cells[(rk, ck)]) for rk in t.row_keys if (rk, ck) in t.cells
-               and t.cells[(rk, ck)].stats.mean is not None]
-        if len(col) < 2:
-            continue
-        col.sort(key=lambda x: -sign * x[1].stats.mean)
-        top = col[0][1].stats.mean
-        if col[-1][1].stats.mean != top:  # all tied: nothing is best
-            for _, c in col:
-                c.best = c.stats.mean == top
-        (best_rk, _), (second_rk, _) = col[0], col[1]
-        cmp: Comparison = compare(groups[(best_rk, ck)], groups[(second_rk, ck)], t.metric,
-                                  n_boot, seed)
-        t.comparisons.append({"column": t.col_label(ck), "best": t.row_label(best_rk),
-                              "runner_up": t.row_label(second_rk), **cmp.to_dict()})
+        for rows in row_groups(t):
+            _mark_best_of(t, ck, rows, groups, n_boot, seed)
+
+
+def _mark_best_of(t: Table, ck: tuple, rows: list[tuple], groups: dict, n_boot: int,
+                  seed: int) -> None:
+    sign = 1 if higher_is_better(t.metric) else -1
+    col = [(rk, t.cells[(rk, ck)]) for rk in rows if (rk, ck) in t.cells
+           and t.cells[(rk, ck)].stats.mean is not None]
+    if len(col) < 2:
+        return
+    col.sort(key=lambda x: -sign * x[1].stats.mean)
+    top = col[0][1].stats.mean
+    if col[-1][1].stats.mean != top:  # all tied: nothing is best
+        for _, c in col:
+            c.best = c.stats.mean == top
+    (best_rk, _), (second_rk, _) = col[0], col[1]
+    cmp: Comparison = compare(groups[(best_rk, ck)], groups[(second_rk, ck)], t.metric,
+                              n_boot, seed)
+    t.comparisons.append({"column": t.col_label(ck), "best": t.row_label(best_rk),
+                          "runner_up": t.row_label(second_rk), **cmp.to_dict()})
 
 
 def cell_text(metric: str, c: Cell | None) -> str:
@@ -251,7 +290,7 @@ def to_markdown(tables: Sequence[Table]) -> str:
     if tables:
         title = _metric_title(tables[0].metric)
         out.append(f"Cells: mean ± std over seeds (finished runs) of {title}"
-                   "; bold: the best of each column; intervals: 95 % bootstrap over seeds and "
+                   f"; {best_note(tables)}; intervals: 95 % bootstrap over seeds and "
                    "episodes.")
     return "\n".join(out) + "\n"
 

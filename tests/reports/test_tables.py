@@ -45,6 +45,27 @@ def test_panels_keep_configurations_apart(drift_rows):
     assert {t.title for t in tabs} == {"C3DM", "C3DM-Mask"}  # constrain became a panel
 
 
+def test_models_on_several_tasks_are_compared_within_each_task():
+    """Rows of two models on two tasks: bold and the comparison are per task (a model is not
+    compared with itself on the other task), and the footer says so."""
+    ks = {("c3dm", "kitting-part"): 18, ("diffusion-policy", "kitting-part"): 2,
+          ("c3dm", "hang-cup"): 12, ("diffusion-policy", "hang-cup"): 10}
+    rows = [make_row(f"{m}-{task}-{seed}", {"task": task, "method": m, "seed": seed},
+                     outcomes(k, 20)) for (m, task), k in ks.items() for seed in (0, 1)]
+    (t,) = T.build_tables(rows, {"rows": ["task", "method"]})
+    assert t.group_axes == ["task"] and t.corner == "method · task"
+    best = sorted(t.row_label(rk) for rk in t.row_keys for ck in t.col_keys
+                  if t.cells[(rk, ck)].best)
+    assert best == ["C3DM · hang-cup", "C3DM · kitting-part"]
+    pairs = {(c["best"], c["runner_up"]) for c in t.comparisons}
+    assert pairs == {("C3DM · kitting-part", "Diffusion Policy · kitting-part"),
+                     ("C3DM · hang-cup", "Diffusion Policy · hang-cup")}
+    assert "the best of each column among the rows of one task" in T.to_markdown([t])
+    (one,) = T.build_tables([r for r in rows if r["spec"]["method"] == "c3dm"],
+                            {"rows": ["task", "method"]})  # one model: the tasks compared
+    assert one.group_axes == [] and len(one.comparisons) == 1
+
+
 def test_running_cells_and_lower_is_better(drift_rows):
     rows = drift_rows[:3] + [make_row("q", {"task": "synthetic", "drift": True, "seed": 7}, [],
                                       status="running")]
