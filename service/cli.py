@@ -417,7 +417,8 @@ def cmd_list(args) -> int:
     if not page["items"]:
         print("no sweeps" + (f" {args.status}" if args.status else ""))
     elif page.get("next_cursor"):
-        print(f"(more: --limit {min(1000, 2 * args.limit)})")
+        print(f"(more: --limit {min(1000, 2 * args.limit)})" if args.limit < 1000 else
+              f"(more: GET /sweeps?cursor={page['next_cursor']})")
     return 0
 
 
