@@ -219,8 +219,9 @@ def build_tables(rows: Sequence[dict], hints: dict | None = None,
 
 
 def _mark_best(t: Table, groups: dict, n_boot: int, seed: int) -> None:
+    row_sets = row_groups(t)
     for ck in t.col_keys:
-        for rows in row_groups(t):
+        for rows in row_sets:
             _mark_best_of(t, ck, rows, groups, n_boot, seed)
 
 

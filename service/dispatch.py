@@ -351,7 +351,7 @@ class Dispatcher:
             if run["id"] not in self._model_keys:  # resolved once a run, not every pass
                 self._model_keys[run["id"]] = _model_key(run["spec"])
             run["model_key"] = self._model_keys[run["id"]]
-            if run["model_key"] and run["model_key"] in training and (
+            if run["model_key"] in training and (  # holds no None: see the add below
                     run["force"] or not has_model(self.executor.cache_dir, run["model_key"])):
                 continue  # its model is training elsewhere: it would hold a slot on the lock
             if self._start(run):

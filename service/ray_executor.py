@@ -77,7 +77,7 @@ def _run(spec: dict, out: str, cache: str, token: str, attempt_id: int, supervis
     ctx = ray.get_runtime_context()
     supervisor.started.remote(token, os.getpid(), ctx.get_node_id())  # no round trip
     from c3dm.spec import SpecError
-    from workers.run import execute, heartbeat
+    from workers.run import error_code, execute, heartbeat
 
     seq = itertools.count()
     batch: list[dict] = []
@@ -105,7 +105,7 @@ def _run(spec: dict, out: str, cache: str, token: str, attempt_id: int, supervis
             metrics = execute(spec, out, cache, emit, fresh_after)
         result = {"rc": 0, "metrics": metrics}
     except SpecError as exc:
-        emit({"event": "error", "t": time.time(), "reason": "invalid_spec",
+        emit({"event": "error", "t": time.time(), "reason": error_code(exc),
               "message": f"bad spec: {exc.details}"})
         result = {"rc": 2, "metrics": None}
     except Exception as exc:  # the run failed: logged in its folder and its error event

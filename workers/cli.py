@@ -106,19 +106,21 @@ def cmd_run(args) -> int:
     from c3dm.spec import SpecError, resolve
 
     data = _load(args)
+    as_json = args.json or not sys.stdout.isatty()
     try:
         resolve(data)
     except SpecError as exc:
+        from workers.run import error_code
+
         lines = "\n".join(f"  {d['path']}: {d['message']}" for d in exc.details)
         message = f"invalid run spec {args.spec}:\n{lines}"
-        if args.json or not sys.stdout.isatty():  # the coordinator reads why from the events
+        if as_json:  # the coordinator reads why from the events
             print(json.dumps({"event": "error", "t": round(time.time(), 3), "run": "",
-                              "reason": "invalid_spec", "message": message[:10_000]}),
+                              "reason": error_code(exc), "message": message[:10_000]}),
                   flush=True)
         raise UsageError(message) from None
     from workers.run import execute, heartbeat
 
-    as_json = args.json or not sys.stdout.isatty()
     if as_json:
         # events own stdout: whatever the libraries print (pybullet writes its banner to fd 1)
         # goes to stderr, so a reader sees nothing but JSON lines

@@ -44,7 +44,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from c3dm.methods import method
-from c3dm.spec import policy_settings, resolve, run_key, stage_keys
+from c3dm.spec import SpecError, policy_settings, resolve, run_key, stage_keys
 from c3dm.vocab import EVENT_TYPES, Metrics, task_info
 from workers.cache import Cache, atomic_json, atomic_write, link_or_copy
 
@@ -78,6 +78,8 @@ class Diverged(RuntimeError):
 
 def error_code(exc: BaseException) -> str:
     """Why a run failed, as the coordinator classifies it (some codes are retried)."""
+    if isinstance(exc, SpecError):
+        return "invalid_spec"
     if isinstance(exc, Diverged):
         return "diverged"
     if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
