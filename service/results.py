@@ -6,9 +6,9 @@
   rows in (:mod:`reports.results` validates every line); each new run is kept in the
   ``results`` table (migration 2) under its run key, and a run folder is written for it
   (``DATA/results/<key>/``: ``spec.json``, ``metrics.json``, ``episodes.jsonl``), so the run
-  and report pages read it like any other. The same rows again are a no-op; a different row
-  for a key already held keeps the first (a warning is logged and the key is listed in the
-  answer's ``conflicts``);
+  and report pages read it like any other. The same rows again, or the rows of a run this
+  coordinator computed, are a no-op (``unchanged``); a different row for a key already held
+  keeps the first (a warning is logged and the key is listed in the answer's ``conflicts``);
 * :func:`find_result`: the result a new run of a key reuses (a succeeded run computed here,
   else an imported one). ``POST /sweeps`` and the dispatcher both go through it, so an
   imported result counts in ``runs_reused`` and nothing runs for it (unless ``force``).
@@ -55,6 +55,18 @@ def _reusable(result: RunResult) -> bool:
         return False
 
 
+def _computed_digest(c, data_dir: Path, key: str) -> tuple[str, str] | None:
+    """The digest of the succeeded run of ``key`` computed here (the one :func:`find_result`
+    would reuse) and how to name it, or None when there is none or its folder cannot be read."""
+    done = reusable(c, key)
+    if done is None:
+        return None
+    try:
+        return rows_from_folder(data_dir / done["dir"]).digest(), f"run {done['id']} here"
+    except (OSError, RowError):
+        return None
+
+
 def import_results(store: Store, data_dir: Path, results: list[RunResult],
                    source: str) -> dict:
     """Keep the runs not held yet (one transaction); returns what happened to each."""
@@ -68,13 +80,17 @@ def import_results(store: Store, data_dir: Path, results: list[RunResult],
             digest = res.digest()
             old = c.execute("SELECT digest, source FROM results WHERE key = ?",
                             (res.key,)).fetchone()
-            if old is not None:
-                if old["digest"] == digest:
+            held = None if old is None else (old["digest"], f"the one imported from "
+                                                               f"{old['source']}")
+            if held is None:  # rows of a run this coordinator computed: already here
+                held = _computed_digest(c, data_dir, res.key)
+            if held is not None:
+                if held[0] == digest:
                     out["unchanged"] += 1
                 else:
                     out["conflicts"].append(res.key)
-                    log.warning("results: run %s from %s differs from the one imported from "
-                                "%s; keeping the first", res.key, source, old["source"])
+                    log.warning("results: run %s from %s differs from %s; keeping the first",
+                                res.key, source, held[1])
                 continue
             rel = f"{RESULTS_DIR}/{res.key}"
             materialise(res, data_dir / rel)

@@ -71,6 +71,10 @@ def test_export_import_reuse_and_report_from_rows(server, tmp_path):
         assert run.method_version == run.metrics["method_version"] is not None
         assert run.spec == a_runs[res.key]["spec"]
 
+    home = _cli("results", "import", rows, "--server", a.base)  # the rows of runs made here
+    assert b"0 imported, 2 already there, 0 conflicting" in home.stderr, home.stderr
+    assert not (a.data_dir / "results").exists()  # no second copy of them
+
     b = server(workers=1, data_dir=tmp_path / "b")  # another machine: a fresh data folder
     first = json.loads(_cli("results", "import", rows, "--server", b.base, "--json").stdout)
     assert (first["runs"], first["episodes"], first["imported"]) == (2, 4, 2)
