@@ -112,6 +112,19 @@ def register(commands, bench) -> None:
                    help="a retried submit with the same key returns the first sweep")
     common(q)
     q.set_defaults(handler=cmd_submit)
+    q = sub.add_parser("plan", help="which runs of a SweepSpec file the committed result rows "
+                       "already hold, and what the rest would cost (no coordinator)",
+                       description=PLAN_HELP,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    q.add_argument("file", help="a SweepSpec JSON file ('-' reads standard input)")
+    q.add_argument("--rows", action="append", metavar="DIR",
+                   help="a folder of row files (*.jsonl, searched recursively), or one file; "
+                        "repeatable (default: docs/results)")
+    q.add_argument("--missing", metavar="OUT",
+                   help="write a SweepSpec of the runs the rows do not hold to OUT (the same "
+                        "name with ' (the rest)', report hints and priority)")
+    q.add_argument("--json", action="store_true", help="print the plan as JSON")
+    q.set_defaults(handler=cmd_plan)
     q = sub.add_parser("list", help="the coordinator's sweeps, newest first: id, status, "
                        "runs, name")
     q.add_argument("--status", default=None, choices=RUN_STATUSES,
@@ -400,6 +413,152 @@ def _follow(client, sweep_id: str) -> dict:
             s = _patient(client.get, FOLLOW_PATIENCE, f"/sweeps/{sweep_id}")
     finally:
         bar.close()
+
+
+PLAN_HELP = """\
+Expands the sweep here (as POST /sweeps would) and looks its run keys up in result rows
+(c3dm results export), so a study's next session sees what is left before it posts
+anything. The runs the rows do not hold are grouped by the settings the file varies;
+"like runs" is the median wall time of the rows' runs of the same method, constrain, task
+(either form), observation, demonstrations and epochs that trained their own model (failing
+that, of those at the nearest epochs, scaled by epochs), and the total sums it over the runs
+that have one: a planning figure, for the machine the rows came from.
+
+  c3dm sweep plan sweeps/precision-study.json
+  c3dm sweep plan sweeps/precision-study.json --missing rest.json && c3dm sweep submit rest.json
+"""
+
+# what makes two runs "like" for the cost estimate of a plan
+_LIKE = ("method", "constrain", "task", "observation", "demos", "epochs")  # not the form
+
+
+def _row_results(paths: list[str]) -> list:
+    from reports.results import RowError, group, parse_lines
+
+    files = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            files += sorted(p.rglob("*.jsonl"))
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise UsageError(f"--rows {p}: no such file or folder")
+    out = []
+    for f in files:
+        try:
+            out += group(parse_lines(f.read_text(encoding="utf-8")))
+        except (OSError, UnicodeDecodeError) as exc:
+            raise UsageError(f"{f}: cannot read it: {exc}") from None
+        except RowError as exc:
+            d = exc.details[0]
+            raise UsageError(f"{f}: {d['path']}: {d['message']}") from None
+    return out
+
+
+def _flat(spec: dict) -> dict:
+    """A (partial) spec's settings, ``policy.<setting>`` for the policy's."""
+    flat = {k: v for k, v in spec.items() if k != "policy"}
+    flat.update({f"policy.{k}": v for k, v in (spec.get("policy") or {}).items()})
+    return flat
+
+
+def _median(xs: list[float]) -> float:
+    xs = sorted(xs)
+    return (xs[(len(xs) - 1) // 2] + xs[len(xs) // 2]) / 2
+
+
+def _like_seconds(spec: dict, cost: dict) -> tuple[float, int, int | None] | None:
+    """``(seconds, rows, scaled_from)`` for a run like ``spec``: the median wall time of the
+    rows' runs with its :data:`_LIKE` settings; failing that, of those that differ only in
+    epochs, scaled by epochs from the nearest (``scaled_from`` its epochs); or None."""
+    like = tuple(spec.get(k) for k in _LIKE)
+    if like in cost:
+        return _median(cost[like]), len(cost[like]), None
+    i = _LIKE.index("epochs")
+    near = [k for k in cost if k[:i] + k[i + 1:] == like[:i] + like[i + 1:] and k[i]]
+    if not near or not spec.get("epochs"):
+        return None
+    k = min(near, key=lambda k: abs(k[i] - spec["epochs"]))
+    return _median(cost[k]) * spec["epochs"] / k[i], len(cost[k]), k[i]
+
+
+def sweep_plan(body, rows: list) -> tuple[dict, list[dict]]:
+    """``(plan, missing)``: the plan's JSON (runs, held, groups of the runs to do with their
+    seeds and cost) and the resolved specs of the runs ``rows`` do not hold. A group is the
+    runs that agree on every setting the sweep file names (its grid axes and include keys)
+    and varies among its runs, but the seed."""
+    from service.errors import ApiError
+    from service.sweeps import expand, validate
+
+    try:
+        spec = validate(body)
+        runs = expand(spec)
+    except ApiError as exc:
+        where = "; ".join(f"{d['path']}: {d['message']}" for d in exc.details[:5])
+        raise UsageError(f"{exc.message}" + (f" ({where})" if where else "")) from None
+    held = {r.key for r in rows}
+    missing = [s for key, s in runs if key not in held]
+    cost: dict[tuple, list[float]] = {}
+    for r in rows:
+        m = r.run.metrics
+        if not m.get("model_reused") and isinstance(m.get("wall_seconds"), (int, float)):
+            cost.setdefault(tuple(r.run.spec.get(k) for k in _LIKE), []).append(
+                float(m["wall_seconds"]))
+    named = list(dict.fromkeys([*spec.grid, *(k for e in spec.include for k in _flat(e))]))
+    every = [_flat(s) for _, s in runs]
+    axes = [a for a in named if a != "seed" and len({repr(f.get(a)) for f in every}) > 1]
+    groups: dict[str, dict] = {}
+    for s in missing:
+        flat = _flat(s)
+        settings = {a: flat.get(a) for a in axes if flat.get(a) is not None}
+        g = groups.setdefault(json.dumps(settings, sort_keys=True), {
+            "settings": settings, "seeds": [], "runs": 0, "seconds": None, "like_rows": 0,
+            "scaled_from_epochs": None})
+        g["runs"] += 1
+        g["seeds"].append(s.get("seed"))
+        like = _like_seconds(s, cost)
+        if like is not None:
+            g["seconds"] = (g["seconds"] or 0.0) + like[0]
+            g["like_rows"], g["scaled_from_epochs"] = like[1], like[2]
+    out = list(groups.values())
+    plan = {"runs": len(runs), "held": len(runs) - len(missing), "to_run": len(missing),
+            "groups": out,
+            "estimate_cpu_hours": round(sum(g["seconds"] or 0.0 for g in out) / 3600, 2),
+            "runs_without_estimate": sum(g["runs"] for g in out if g["seconds"] is None)}
+    return plan, missing
+
+
+def cmd_plan(args) -> int:
+    from c3dm.errors import read_json_arg
+
+    body = read_json_arg(args.file)
+    sources = args.rows or ["docs/results"]
+    plan, missing = sweep_plan(body, _row_results(sources))
+    if args.missing:
+        rest = {"name": f"{body.get('name', 'sweep')[:190]} (the rest)", "include": missing,
+                "report": body.get("report") or {}, "priority": body.get("priority", 0)}
+        Path(args.missing).write_text(json.dumps(rest, indent=1) + "\n", encoding="utf-8")
+    if args.json:
+        print(json.dumps(plan))
+        return 0
+    print(f"{args.file}: {plan['runs']} runs; {plan['held']} in the rows under "
+          f"{', '.join(sources)}, {plan['to_run']} to run")
+    for g in plan["groups"]:
+        label = " ".join(f"{k}={v}" for k, v in g["settings"].items()) or "(one setting)"
+        seeds = ", ".join(str(s) for s in g["seeds"])
+        like = "no like runs in the rows"
+        if g["seconds"] is not None:
+            like = (f"like runs {g['seconds'] / g['runs'] / 60:.0f} min each, {g['like_rows']} "
+                    "rows" + (f" at {g['scaled_from_epochs']} epochs, scaled"
+                              if g["scaled_from_epochs"] else ""))
+        print(f"  {g['runs']:>4}  {label}  (seeds {seeds}; {like})")
+    if plan["to_run"]:
+        print(f"about {plan['estimate_cpu_hours']} CPU-hours by like runs"
+              + (f"; {plan['runs_without_estimate']} runs have none"
+                 if plan["runs_without_estimate"] else ""))
+    if args.missing:
+        print(f"wrote {args.missing}: {len(missing)} runs", file=sys.stderr)
+    return 0
 
 
 def cmd_list(args) -> int:

@@ -114,6 +114,59 @@ def test_export_import_reuse_and_report_from_rows(server, tmp_path):
     b.post(f"/sweeps/{forced['id']}/cancel", expect=200)
 
 
+def _timed_rows(body: dict, seconds: float, **over) -> str:
+    """Run rows (no episodes) for the runs ``body`` expands into, each ``seconds`` of wall
+    time with its own model; ``over`` changes their specs (and so their keys)."""
+    from c3dm.spec import resolve, run_key
+
+    lines = []
+    for _, resolved in expand(validate(body)):
+        spec = resolve({**resolved, **over})
+        key = run_key(spec)
+        lines.append({"kind": "run", "run_key": key, "spec": spec, "episodes": 0,
+                      "metrics": {"run_key": key, "success_rate": 1.0, "wall_seconds": seconds,
+                                  "model_reused": False}, "created_at": 1765890000.5})
+    return "".join(json.dumps(line) + "\n" for line in lines)
+
+
+def test_plan_says_what_the_rows_hold_and_writes_the_rest(tmp_path):
+    body = {"name": "plan", "base": TINY, "grid": {"method": ["c3dm", "conv-mlp"]},
+            "seeds": [0, 1], "report": {"rows": ["method"]}, "priority": 3}
+    conv = {**body, "grid": {"method": ["conv-mlp"]}}
+    rows = tmp_path / "rows"
+    rows.mkdir()
+    (rows / "done.jsonl").write_text(_timed_rows(conv, 60.0))  # conv-mlp's two runs are held
+    # C3DM at twice the epochs: the estimate for the missing C3DM runs is scaled from it
+    (rows / "longer.jsonl").write_text(_timed_rows({**body, "grid": {"method": ["c3dm"]}},
+                                                   600.0, epochs=2 * TINY["epochs"]))
+    sweep = tmp_path / "sweep.json"
+    sweep.write_text(json.dumps(body))
+    rest = tmp_path / "rest.json"
+    out = _cli("sweep", "plan", sweep, "--rows", rows, "--missing", rest, "--json")
+    plan = json.loads(out.stdout)
+    assert (plan["runs"], plan["held"], plan["to_run"]) == (4, 2, 2)
+    [group] = plan["groups"]
+    assert group["settings"] == {"method": "c3dm"} and group["seeds"] == [0, 1]
+    assert group["scaled_from_epochs"] == 2 * TINY["epochs"] and group["like_rows"] == 2
+    assert group["seconds"] == pytest.approx(2 * 300.0)  # 600 s at twice the epochs, per run
+    assert plan["estimate_cpu_hours"] == round(600.0 / 3600, 2)
+    missing = json.loads(rest.read_text())
+    assert missing["priority"] == 3 and missing["report"] == {"rows": ["method"]}
+    want = {k for k, s in expand(validate(body)) if s["method"] == "c3dm"}
+    assert {k for k, _ in expand(validate(missing))} == want  # exactly the runs left
+
+    text = _cli("sweep", "plan", sweep, "--rows", rows / "done.jsonl").stdout.decode()
+    assert "4 runs; 2 in the rows" in text and "2 to run" in text
+    assert "method=c3dm  (seeds 0, 1; no like runs in the rows)" in text
+
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({**body, "grid": {"method": ["c3dm", "nope"]}}))
+    for args, says in (((bad,), b"grid.method"), ((sweep, "--rows", tmp_path / "none"),
+                                                  b"no such file or folder")):
+        got = _cli("sweep", "plan", *args, check=False)
+        assert got.returncode == 2 and says in got.stderr and b"Traceback" not in got.stderr
+
+
 def test_import_dir_at_start_up(server, tmp_path):
     rows = tmp_path / "rows"
     (rows / "colleague").mkdir(parents=True)
