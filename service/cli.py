@@ -422,7 +422,8 @@ anything. The runs the rows do not hold are grouped by the settings the file var
 "like runs" is the median wall time of the rows' runs of the same method, constrain, task
 (either form), observation, demonstrations and epochs that trained their own model (failing
 that, of those at the nearest epochs, scaled by epochs), and the total sums it over the runs
-that have one: a planning figure, for the machine the rows came from.
+that have one: a planning figure, for the machine the rows came from. A group whose settings
+the rows hold under another key says at which method version (an earlier code computed it).
 
   c3dm sweep plan sweeps/precision-study.json
   c3dm sweep plan sweeps/precision-study.json --missing rest.json && c3dm sweep submit rest.json
@@ -482,6 +483,15 @@ def _like_seconds(spec: dict, cost: dict) -> tuple[float, int, int | None] | Non
     return _median(cost[k]) * spec["epochs"] / k[i], len(cost[k]), k[i]
 
 
+def _older_row(flat: dict, candidates: list):
+    """A row of another method version (another key) whose every setting is the run's: the
+    run was computed by an earlier code (settings added since are absent from such a row)."""
+    for r in candidates:
+        if all(flat.get(k) == v for k, v in _flat(r.run.spec).items()):
+            return r
+    return None
+
+
 def sweep_plan(body, rows: list) -> tuple[dict, list[dict]]:
     """``(plan, missing)``: the plan's JSON (runs, held, groups of the runs to do with their
     seeds and cost) and the resolved specs of the runs ``rows`` do not hold. A group is the
@@ -505,6 +515,11 @@ def sweep_plan(body, rows: list) -> tuple[dict, list[dict]]:
             cost.setdefault(tuple(r.run.spec.get(k) for k in _LIKE), []).append(
                 float(m["wall_seconds"]))
     named = list(dict.fromkeys([*spec.grid, *(k for e in spec.include for k in _flat(e))]))
+    keys = {k for k, _ in runs}
+    older: dict[tuple, list] = {}  # rows whose keys this code no longer gives: by seed, task
+    for r in rows:
+        if r.key not in keys:
+            older.setdefault((r.run.spec.get("seed"), r.run.spec.get("task")), []).append(r)
     every = [_flat(s) for _, s in runs]
     axes = [a for a in named if a != "seed" and len({repr(f.get(a)) for f in every}) > 1]
     groups: dict[str, dict] = {}
@@ -516,11 +531,17 @@ def sweep_plan(body, rows: list) -> tuple[dict, list[dict]]:
             "scaled_from_epochs": None})
         g["runs"] += 1
         g["seeds"].append(s.get("seed"))
+        old = _older_row(flat, older.get((s.get("seed"), s.get("task")), []))
+        if old is not None:
+            g.setdefault("older_versions", set()).add(old.run.method_version)
         like = _like_seconds(s, cost)
         if like is not None:
             g["seconds"] = (g["seconds"] or 0.0) + like[0]
             g["like_rows"], g["scaled_from_epochs"] = like[1], like[2]
     out = list(groups.values())
+    for g in out:
+        if "older_versions" in g:
+            g["older_versions"] = sorted(g["older_versions"], key=str)
     plan = {"runs": len(runs), "held": len(runs) - len(missing), "to_run": len(missing),
             "groups": out,
             "estimate_cpu_hours": round(sum(g["seconds"] or 0.0 for g in out) / 3600, 2),
@@ -551,6 +572,9 @@ def cmd_plan(args) -> int:
             like = (f"like runs {g['seconds'] / g['runs'] / 60:.0f} min each, {g['like_rows']} "
                     "rows" + (f" at {g['scaled_from_epochs']} epochs, scaled"
                               if g["scaled_from_epochs"] else ""))
+        if g.get("older_versions"):
+            like += ("; the rows hold it at method version "
+                     f"{' / '.join(map(str, g['older_versions']))}")
         print(f"  {g['runs']:>4}  {label}  (seeds {seeds}; {like})")
     if plan["to_run"]:
         print(f"about {plan['estimate_cpu_hours']} CPU-hours by like runs"

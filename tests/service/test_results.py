@@ -114,16 +114,18 @@ def test_export_import_reuse_and_report_from_rows(server, tmp_path):
     b.post(f"/sweeps/{forced['id']}/cancel", expect=200)
 
 
-def _timed_rows(body: dict, seconds: float, **over) -> str:
+def _timed_rows(body: dict, seconds: float, version: int | None = None, **over) -> str:
     """Run rows (no episodes) for the runs ``body`` expands into, each ``seconds`` of wall
-    time with its own model; ``over`` changes their specs (and so their keys)."""
+    time with its own model; ``over`` changes their specs (and so their keys); ``version``
+    makes them rows of that method version (another key for the same settings)."""
     from c3dm.spec import resolve, run_key
 
     lines = []
     for _, resolved in expand(validate(body)):
         spec = resolve({**resolved, **over})
-        key = run_key(spec)
+        key = run_key(spec) if version is None else f"{version:02x}{run_key(spec)}"
         lines.append({"kind": "run", "run_key": key, "spec": spec, "episodes": 0,
+                      "method_version": version,
                       "metrics": {"run_key": key, "success_rate": 1.0, "wall_seconds": seconds,
                                   "model_reused": False}, "created_at": 1765890000.5})
     return "".join(json.dumps(line) + "\n" for line in lines)
@@ -155,9 +157,16 @@ def test_plan_says_what_the_rows_hold_and_writes_the_rest(tmp_path):
     want = {k for k, s in expand(validate(body)) if s["method"] == "c3dm"}
     assert {k for k, _ in expand(validate(missing))} == want  # exactly the runs left
 
+    assert "older_versions" not in group
     text = _cli("sweep", "plan", sweep, "--rows", rows / "done.jsonl").stdout.decode()
     assert "4 runs; 2 in the rows" in text and "2 to run" in text
     assert "method=c3dm  (seeds 0, 1; no like runs in the rows)" in text
+
+    # the same C3DM settings computed by an earlier method version: the plan says so
+    (rows / "older.jsonl").write_text(_timed_rows({**body, "grid": {"method": ["c3dm"]}},
+                                                  60.0, version=1))
+    [group] = json.loads(_cli("sweep", "plan", sweep, "--rows", rows, "--json").stdout)["groups"]
+    assert group["runs"] == 2 and group["older_versions"] == [1]
 
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({**body, "grid": {"method": ["c3dm", "nope"]}}))
