@@ -558,7 +558,10 @@ def cmd_plan(args) -> int:
     if args.missing:
         rest = {"name": f"{body.get('name', 'sweep')[:190]} (the rest)", "include": missing,
                 "report": body.get("report") or {}, "priority": body.get("priority", 0)}
-        Path(args.missing).write_text(json.dumps(rest, indent=1) + "\n", encoding="utf-8")
+        try:
+            Path(args.missing).write_text(json.dumps(rest, indent=1) + "\n", encoding="utf-8")
+        except OSError as exc:
+            raise UsageError(f"--missing {args.missing}: cannot write it: {exc}") from None
     if args.json:
         print(json.dumps(plan))
         return 0
