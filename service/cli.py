@@ -123,6 +123,12 @@ def register(commands, bench) -> None:
     q.add_argument("--missing", metavar="OUT",
                    help="write a SweepSpec of the runs the rows do not hold to OUT (the same "
                         "name with ' (the rest)', report hints and priority)")
+    q.add_argument("--where", action="append", default=[], metavar="FIELD=VALUE",
+                   help="only the runs whose resolved FIELD (a RunSpec field or "
+                        "policy.<setting>) is VALUE (JSON, else a string); repeatable, all must "
+                        "hold: e.g. --where method=ngdf --where epochs=1500")
+    q.add_argument("--priority", type=int, default=None,
+                   help="with --missing: the written sweep's priority (default: the file's)")
     q.add_argument("--json", action="store_true", help="print the plan as JSON")
     q.set_defaults(handler=cmd_plan)
     q = sub.add_parser("list", help="the coordinator's sweeps, newest first: id, status, "
@@ -427,6 +433,8 @@ the rows hold under another key says at which method version (an earlier code co
 
   c3dm sweep plan sweeps/precision-study.json
   c3dm sweep plan sweeps/precision-study.json --missing rest.json && c3dm sweep submit rest.json
+  c3dm sweep plan sweeps/budgets-precision.json --where method=ngdf --missing ngdf.json \
+      --priority 15
 """
 
 # what makes two runs "like" for the cost estimate of a plan
@@ -492,7 +500,22 @@ def _older_row(flat: dict, candidates: list):
     return None
 
 
-def sweep_plan(body, rows: list) -> tuple[dict, list[dict]]:
+def _where(terms: list[str]) -> dict:
+    """``--where FIELD=VALUE`` terms as ``{field: value}`` (VALUE parsed as JSON, else kept as
+    a string)."""
+    out = {}
+    for term in terms:
+        field, eq, text = term.partition("=")
+        if not eq or not field:
+            raise UsageError(f"--where {term!r}: expected FIELD=VALUE, e.g. method=ngdf")
+        try:
+            out[field] = json.loads(text)
+        except ValueError:
+            out[field] = text
+    return out
+
+
+def sweep_plan(body, rows: list, where: dict | None = None) -> tuple[dict, list[dict]]:
     """``(plan, missing)``: the plan's JSON (runs, held, groups of the runs to do with their
     seeds and cost) and the resolved specs of the runs ``rows`` do not hold. A group is the
     runs that agree on every setting the sweep file names (its grid axes and include keys)
@@ -506,6 +529,10 @@ def sweep_plan(body, rows: list) -> tuple[dict, list[dict]]:
     except ApiError as exc:
         where = "; ".join(f"{d['path']}: {d['message']}" for d in exc.details[:5])
         raise UsageError(f"{exc.message}" + (f" ({where})" if where else "")) from None
+    for field, value in (where or {}).items():
+        if not any(field in _flat(s) for _, s in runs):
+            raise UsageError(f"--where {field}: no run of the sweep has that setting")
+        runs = [(k, s) for k, s in runs if _flat(s).get(field) == value]
     held = {r.key for r in rows}
     missing = [s for key, s in runs if key not in held]
     cost: dict[tuple, list[float]] = {}
@@ -554,10 +581,15 @@ def cmd_plan(args) -> int:
 
     body = read_json_arg(args.file)
     sources = args.rows or ["docs/results"]
-    plan, missing = sweep_plan(body, _row_results(sources))
+    where = _where(args.where)
+    if args.priority is not None and not -100 <= args.priority <= 100:
+        raise UsageError(f"--priority is -100 to 100, got {args.priority}")
+    plan, missing = sweep_plan(body, _row_results(sources), where)
     if args.missing:
-        rest = {"name": f"{body.get('name', 'sweep')[:190]} (the rest)", "include": missing,
-                "report": body.get("report") or {}, "priority": body.get("priority", 0)}
+        name = body.get("name", "sweep")[:150] + (" (the rest" + "".join(
+            f", {k}={v}" for k, v in where.items()) + ")")[:50]
+        rest = {"name": name, "include": missing, "report": body.get("report") or {},
+                "priority": body.get("priority", 0) if args.priority is None else args.priority}
         try:
             Path(args.missing).write_text(json.dumps(rest, indent=1) + "\n", encoding="utf-8")
         except OSError as exc:
@@ -565,7 +597,8 @@ def cmd_plan(args) -> int:
     if args.json:
         print(json.dumps(plan))
         return 0
-    print(f"{args.file}: {plan['runs']} runs; {plan['held']} in the rows under "
+    only = " (" + ", ".join(f"{k}={v}" for k, v in where.items()) + ")" if where else ""
+    print(f"{args.file}{only}: {plan['runs']} runs; {plan['held']} in the rows under "
           f"{', '.join(sources)}, {plan['to_run']} to run")
     for g in plan["groups"]:
         label = " ".join(f"{k}={v}" for k, v in g["settings"].items()) or "(one setting)"
@@ -579,7 +612,9 @@ def cmd_plan(args) -> int:
             like += ("; the rows hold it at method version "
                      f"{' / '.join(map(str, g['older_versions']))}")
         print(f"  {g['runs']:>4}  {label}  (seeds {seeds}; {like})")
-    if plan["to_run"]:
+    if plan["runs_without_estimate"] == plan["to_run"] > 0:
+        print("no estimate: the rows have no like runs")
+    elif plan["to_run"]:
         print(f"about {plan['estimate_cpu_hours']} CPU-hours by like runs"
               + (f"; {plan['runs_without_estimate']} runs have none"
                  if plan["runs_without_estimate"] else ""))

@@ -162,6 +162,14 @@ def test_plan_says_what_the_rows_hold_and_writes_the_rest(tmp_path):
     assert "4 runs; 2 in the rows" in text and "2 to run" in text
     assert "method=c3dm  (seeds 0, 1; no like runs in the rows)" in text
 
+    only = tmp_path / "only.json"  # a part of the rest, at another priority
+    out = _cli("sweep", "plan", sweep, "--rows", rows, "--where", "method=c3dm", "--where",
+               "seed=1", "--missing", only, "--priority", 7, "--json")
+    assert (json.loads(out.stdout)["runs"], json.loads(out.stdout)["to_run"]) == (1, 1)
+    part = json.loads(only.read_text())
+    assert part["priority"] == 7 and "method=c3dm, seed=1" in part["name"]
+    assert [s["seed"] for _, s in expand(validate(part))] == [1]
+
     # the same C3DM settings computed by an earlier method version: the plan says so
     (rows / "older.jsonl").write_text(_timed_rows({**body, "grid": {"method": ["c3dm"]}},
                                                   60.0, version=1))
@@ -170,8 +178,11 @@ def test_plan_says_what_the_rows_hold_and_writes_the_rest(tmp_path):
 
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({**body, "grid": {"method": ["c3dm", "nope"]}}))
-    for args, says in (((bad,), b"grid.method"), ((sweep, "--rows", tmp_path / "none"),
-                                                  b"no such file or folder")):
+    for args, says in (((bad,), b"grid.method"),
+                       ((sweep, "--rows", tmp_path / "none"), b"no such file or folder"),
+                       ((sweep, "--where", "nope=1"), b"no run of the sweep has that setting"),
+                       ((sweep, "--where", "method"), b"expected FIELD=VALUE"),
+                       ((sweep, "--missing", rest, "--priority", 101), b"-100 to 100")):
         got = _cli("sweep", "plan", *args, check=False)
         assert got.returncode == 2 and says in got.stderr and b"Traceback" not in got.stderr
 
