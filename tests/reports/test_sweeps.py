@@ -82,6 +82,6 @@ def test_a_sweep_of_includes_only_runs_exactly_its_includes():
                                            ("drift-k-check", 6), ("drift-window-check", 6),
                                            ("budgets-precision", 135),
                                            ("sim-gap-train-noise", 24), ("sweeping-zoom", 12),
-                                           ("sweeping-budgets", 12), ("methods-by-task-study", 35)])
+                                           ("sweeping-budgets", 42), ("methods-by-task-study", 35)])
 def test_study_sweeps_expand_to_their_planned_runs(name, runs):
     assert len(expand(json.loads((ROOT / f"{name}.json").read_text()))) == runs
