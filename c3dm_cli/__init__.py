@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from c3dm.errors import UsageError
@@ -50,11 +51,16 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return int(handler(args) or 0)
+        code = int(handler(args) or 0)
+        sys.stdout.flush()  # here, so a reader that left is caught below, not at exit
+        return code
     except UsageError as exc:
         print(f"c3dm: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("c3dm: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `c3dm ... | head`: the reader left; say nothing more
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141  # a shell's status for a writer killed by SIGPIPE
 

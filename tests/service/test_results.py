@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import socket
 import sqlite3
 import subprocess
@@ -175,6 +176,16 @@ def test_plan_says_what_the_rows_hold_and_writes_the_rest(tmp_path):
                                                   60.0, version=1))
     [group] = json.loads(_cli("sweep", "plan", sweep, "--rows", rows, "--json").stdout)["groups"]
     assert group["runs"] == 2 and group["older_versions"] == [1]
+
+    read, write = os.pipe()  # `c3dm sweep plan ... | head`, the reader gone before a line
+    os.close(read)
+    try:
+        gone = subprocess.run([sys.executable, "-m", "c3dm_cli", "sweep", "plan", sweep,
+                               "--rows", rows], stdout=write, stderr=subprocess.PIPE,
+                              timeout=120)
+    finally:
+        os.close(write)
+    assert gone.returncode == 141 and gone.stderr == b"", gone.stderr  # quiet, no traceback
 
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({**body, "grid": {"method": ["c3dm", "nope"]}}))
