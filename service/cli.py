@@ -586,8 +586,9 @@ def cmd_plan(args) -> int:
         raise UsageError(f"--priority is -100 to 100, got {args.priority}")
     plan, missing = sweep_plan(body, _row_results(sources), where)
     if args.missing:
-        name = body.get("name", "sweep")[:150] + (" (the rest" + "".join(
-            f", {k}={v}" for k, v in where.items()) + ")")[:50]
+        rest_of = " (the rest" + "".join(f", {k}={v}" for k, v in where.items()) + ")"
+        rest_of = rest_of if len(rest_of) <= 120 else rest_of[:118] + "…)"
+        name = body.get("name", "sweep")[:200 - len(rest_of)] + rest_of  # at most 200
         rest = {"name": name, "include": missing, "report": body.get("report") or {},
                 "priority": body.get("priority", 0) if args.priority is None else args.priority}
         try:
