@@ -429,17 +429,14 @@ anything. The runs the rows do not hold are grouped by the settings the file var
 (either form), observation, demonstrations and epochs that trained their own model (failing
 that, of those at the nearest epochs, scaled by epochs), and the total sums it over the runs
 that have one: a planning figure, for the machine the rows came from. A group whose settings
-the rows hold under another key says at which method version (an earlier code computed it).
+the rows hold under another key says at which method or task version (an earlier code
+computed them).
 
   c3dm sweep plan sweeps/precision-study.json
   c3dm sweep plan sweeps/precision-study.json --missing rest.json && c3dm sweep submit rest.json
   c3dm sweep plan sweeps/budgets-precision.json --where method=ngdf --missing ngdf.json \
       --priority 15
 """
-
-# what makes two runs "like" for the cost estimate of a plan
-_LIKE = ("method", "constrain", "task", "observation", "demos", "epochs")  # not the form
-
 
 def _row_results(paths: list[str]) -> list:
     from reports.results import RowError, group, parse_lines
@@ -464,42 +461,6 @@ def _row_results(paths: list[str]) -> list:
     return out
 
 
-def _flat(spec: dict) -> dict:
-    """A (partial) spec's settings, ``policy.<setting>`` for the policy's."""
-    flat = {k: v for k, v in spec.items() if k != "policy"}
-    flat.update({f"policy.{k}": v for k, v in (spec.get("policy") or {}).items()})
-    return flat
-
-
-def _median(xs: list[float]) -> float:
-    xs = sorted(xs)
-    return (xs[(len(xs) - 1) // 2] + xs[len(xs) // 2]) / 2
-
-
-def _like_seconds(spec: dict, cost: dict) -> tuple[float, int, int | None] | None:
-    """``(seconds, rows, scaled_from)`` for a run like ``spec``: the median wall time of the
-    rows' runs with its :data:`_LIKE` settings; failing that, of those that differ only in
-    epochs, scaled by epochs from the nearest (``scaled_from`` its epochs); or None."""
-    like = tuple(spec.get(k) for k in _LIKE)
-    if like in cost:
-        return _median(cost[like]), len(cost[like]), None
-    i = _LIKE.index("epochs")
-    near = [k for k in cost if k[:i] + k[i + 1:] == like[:i] + like[i + 1:] and k[i]]
-    if not near or not spec.get("epochs"):
-        return None
-    k = min(near, key=lambda k: abs(k[i] - spec["epochs"]))
-    return _median(cost[k]) * spec["epochs"] / k[i], len(cost[k]), k[i]
-
-
-def _older_row(flat: dict, candidates: list):
-    """A row of another method version (another key) whose every setting is the run's: the
-    run was computed by an earlier code (settings added since are absent from such a row)."""
-    for r in candidates:
-        if all(flat.get(k) == v for k, v in _flat(r.run.spec).items()):
-            return r
-    return None
-
-
 def _where(terms: list[str]) -> dict:
     """``--where FIELD=VALUE`` terms as ``{field: value}`` (VALUE parsed as JSON, else kept as
     a string)."""
@@ -515,65 +476,28 @@ def _where(terms: list[str]) -> dict:
     return out
 
 
-def sweep_plan(body, rows: list, where: dict | None = None) -> tuple[dict, list[dict]]:
-    """``(plan, missing)``: the plan's JSON (runs, held, groups of the runs to do with their
-    seeds and cost) and the resolved specs of the runs ``rows`` do not hold. A group is the
-    runs that agree on every setting the sweep file names (its grid axes and include keys)
-    and varies among its runs, but the seed."""
+def sweep_plan(body, rows: list, where: dict | None = None) -> dict:
+    """:func:`service.results.plan` of the sweep ``body`` (only its runs matching ``where``);
+    an invalid sweep or filter is a usage error."""
+    from reports.rows import flat_items
     from service.errors import ApiError
+    from service.results import plan
     from service.sweeps import expand, validate
 
     try:
         spec = validate(body)
         runs = expand(spec)
     except ApiError as exc:
-        where = "; ".join(f"{d['path']}: {d['message']}" for d in exc.details[:5])
-        raise UsageError(f"{exc.message}" + (f" ({where})" if where else "")) from None
+        places = "; ".join(f"{d['path']}: {d['message']}" for d in exc.details[:5])
+        raise UsageError(exc.message + (f" ({places})" if places else "")) from None
     for field, value in (where or {}).items():
-        if not any(field in _flat(s) for _, s in runs):
+        flats = [dict(flat_items(s)) for _, s in runs]
+        if not any(field in f for f in flats):
             raise UsageError(f"--where {field}: no run of the sweep has that setting")
-        runs = [(k, s) for k, s in runs if _flat(s).get(field) == value]
-    held = {r.key for r in rows}
-    missing = [s for key, s in runs if key not in held]
-    cost: dict[tuple, list[float]] = {}
-    for r in rows:
-        m = r.run.metrics
-        if not m.get("model_reused") and isinstance(m.get("wall_seconds"), (int, float)):
-            cost.setdefault(tuple(r.run.spec.get(k) for k in _LIKE), []).append(
-                float(m["wall_seconds"]))
-    named = list(dict.fromkeys([*spec.grid, *(k for e in spec.include for k in _flat(e))]))
-    keys = {k for k, _ in runs}
-    older: dict[tuple, list] = {}  # rows whose keys this code no longer gives: by seed, task
-    for r in rows:
-        if r.key not in keys:
-            older.setdefault((r.run.spec.get("seed"), r.run.spec.get("task")), []).append(r)
-    every = [_flat(s) for _, s in runs]
-    axes = [a for a in named if a != "seed" and len({repr(f.get(a)) for f in every}) > 1]
-    groups: dict[str, dict] = {}
-    for s in missing:
-        flat = _flat(s)
-        settings = {a: flat.get(a) for a in axes if flat.get(a) is not None}
-        g = groups.setdefault(json.dumps(settings, sort_keys=True), {
-            "settings": settings, "seeds": [], "runs": 0, "seconds": None, "like_rows": 0,
-            "scaled_from_epochs": None})
-        g["runs"] += 1
-        g["seeds"].append(s.get("seed"))
-        old = _older_row(flat, older.get((s.get("seed"), s.get("task")), []))
-        if old is not None:
-            g.setdefault("older_versions", set()).add(old.run.method_version)
-        like = _like_seconds(s, cost)
-        if like is not None:
-            g["seconds"] = (g["seconds"] or 0.0) + like[0]
-            g["like_rows"], g["scaled_from_epochs"] = like[1], like[2]
-    out = list(groups.values())
-    for g in out:
-        if "older_versions" in g:
-            g["older_versions"] = sorted(g["older_versions"], key=str)
-    plan = {"runs": len(runs), "held": len(runs) - len(missing), "to_run": len(missing),
-            "groups": out,
-            "estimate_cpu_hours": round(sum(g["seconds"] or 0.0 for g in out) / 3600, 2),
-            "runs_without_estimate": sum(g["runs"] for g in out if g["seconds"] is None)}
-    return plan, missing
+        runs = [run for run, f in zip(runs, flats, strict=True) if f.get(field) == value]
+    named = [*spec.grid, *(f"policy.{p}" if k == "policy" else k for e in spec.include
+                           for k in e for p in (e[k] if k == "policy" else [None]))]
+    return plan(runs, list(dict.fromkeys(named)), rows)
 
 
 def cmd_plan(args) -> int:
@@ -584,7 +508,8 @@ def cmd_plan(args) -> int:
     where = _where(args.where)
     if args.priority is not None and not -100 <= args.priority <= 100:
         raise UsageError(f"--priority is -100 to 100, got {args.priority}")
-    plan, missing = sweep_plan(body, _row_results(sources), where)
+    plan = sweep_plan(body, _row_results(sources), where)
+    missing = plan.pop("missing")
     if args.missing:
         rest_of = " (the rest" + "".join(f", {k}={v}" for k, v in where.items()) + ")"
         rest_of = rest_of if len(rest_of) <= 120 else rest_of[:118] + "…)"
@@ -609,9 +534,8 @@ def cmd_plan(args) -> int:
             like = (f"like runs {g['seconds'] / g['runs'] / 60:.0f} min each, {g['like_rows']} "
                     "rows" + (f" at {g['scaled_from_epochs']} epochs, scaled"
                               if g["scaled_from_epochs"] else ""))
-        if g.get("older_versions"):
-            like += ("; the rows hold it at method version "
-                     f"{' / '.join(map(str, g['older_versions']))}")
+        if g["held_as"]:
+            like += f"; the rows hold these settings at {' / '.join(g['held_as'])}"
         print(f"  {g['runs']:>4}  {label}  (seeds {seeds}; {like})")
     if plan["runs_without_estimate"] == plan["to_run"] > 0:
         print("no estimate: the rows have no like runs")

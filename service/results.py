@@ -11,7 +11,9 @@
   keeps the first (a warning is logged and the key is listed in the answer's ``conflicts``);
 * :func:`find_result`: the result a new run of a key reuses (a succeeded run computed here,
   else an imported one). ``POST /sweeps`` and the dispatcher both go through it, so an
-  imported result counts in ``runs_reused`` and nothing runs for it (unless ``force``).
+  imported result counts in ``runs_reused`` and nothing runs for it (unless ``force``);
+* :func:`plan` (``c3dm sweep plan``): which runs of a sweep a set of rows holds, without a
+  coordinator, and what the rest would cost.
 """
 
 from __future__ import annotations
@@ -125,6 +127,93 @@ def load_dir(store: Store, data_dir: Path, folder: Path) -> dict:
             total[k] += got[k]
         total["conflicts"] += len(got["conflicts"])
     return total
+
+
+# -- what a sweep's runs the rows hold (c3dm sweep plan) ------------------------------------
+LIKE = ("method", "constrain", "task", "observation", "demos", "epochs")  # a run's cost: not
+# its form, seed or evaluation
+
+
+def _like_seconds(spec: dict, cost: dict) -> tuple[float, int, int | None] | None:
+    """``(seconds, rows, scaled_from)`` for a run like ``spec``: the median wall time of the
+    rows' runs with its :data:`LIKE` settings; failing that, of those that differ only in
+    epochs, scaled by epochs from the nearest (``scaled_from`` its epochs); or None."""
+    from statistics import median
+
+    like = tuple(spec.get(k) for k in LIKE)
+    if like in cost:
+        return median(cost[like]), len(cost[like]), None
+    i = LIKE.index("epochs")
+    near = [k for k in cost if k[:i] + k[i + 1:] == like[:i] + like[i + 1:] and k[i]]
+    if not near or not spec.get("epochs"):
+        return None
+    k = min(near, key=lambda k: abs(k[i] - spec["epochs"]))
+    return median(cost[k]) * spec["epochs"] / k[i], len(cost[k]), k[i]
+
+
+def _versions(result: RunResult) -> str:
+    """How a row computed by another code differs: its method or task version."""
+    from c3dm.methods import method
+    from c3dm.spec import TASKS
+
+    spec, m = result.run.spec, result.run.metrics
+    got = []
+    if result.run.method_version not in (None, method(spec["method"]).version):
+        got.append(f"method version {result.run.method_version}")
+    task = TASKS.get(spec.get("task"))
+    if task is not None and m.get("task_version") not in (None, task.version):
+        got.append(f"task version {m['task_version']}")
+    return ", ".join(got) or "another key"
+
+
+def plan(runs: list[tuple[str, dict]], axes_named: list[str], rows: list[RunResult]) -> dict:
+    """What of a sweep's ``runs`` (``expand``'s ``(key, resolved)``) the ``rows`` hold:
+    ``{"runs", "held", "to_run", "groups", "estimate_cpu_hours", "runs_without_estimate",
+    "missing"}``. A group is the runs to do that agree on every setting of ``axes_named`` (the
+    sweep file's axes and include keys) that varies among ``runs``, but the seed; it has
+    their seeds, a cost from like runs in the rows (:func:`_like_seconds`: their wall time,
+    on the machine they came from) and, where the rows hold the same settings under another
+    key, at which versions (``held_as``)."""
+    from reports.rows import cell_spec, flat_items
+
+    held = {r.key for r in rows}
+    missing = [s for key, s in runs if key not in held]
+    keys = {k for k, _ in runs}
+    cost: dict[tuple, list[float]] = {}
+    older: dict[tuple, str] = {}  # the same settings under a key this code no longer gives
+    for r in rows:
+        m = r.run.metrics
+        if not m.get("model_reused") and isinstance(m.get("wall_seconds"), int | float):
+            cost.setdefault(tuple(r.run.spec.get(k) for k in LIKE), []).append(
+                float(m["wall_seconds"]))
+        if r.key not in keys and r.run.spec.get("method"):
+            older.setdefault((cell_spec(r.run.spec), r.run.spec.get("seed")), _versions(r))
+    flats = {k: dict(flat_items(s)) for k, s in runs}
+    axes = [a for a in axes_named if a != "seed"
+            and len({repr(f.get(a)) for f in flats.values()}) > 1]
+    groups: dict[str, dict] = {}
+    for key, s in runs:
+        if key in held:
+            continue
+        settings = {a: flats[key][a] for a in axes if flats[key].get(a) is not None}
+        g = groups.setdefault(dumps(settings), {
+            "settings": settings, "seeds": [], "runs": 0, "seconds": None, "like_rows": 0,
+            "scaled_from_epochs": None, "held_as": []})
+        g["runs"] += 1
+        g["seeds"].append(s.get("seed"))
+        was = older.get((cell_spec(s), s.get("seed")))
+        if was is not None and was not in g["held_as"]:
+            g["held_as"].append(was)
+        like = _like_seconds(s, cost)
+        if like is not None:
+            g["seconds"] = (g["seconds"] or 0.0) + like[0]
+            g["like_rows"], g["scaled_from_epochs"] = like[1], like[2]
+    out = list(groups.values())
+    return {"runs": len(runs), "held": len(runs) - len(missing), "to_run": len(missing),
+            "groups": out,
+            "estimate_cpu_hours": round(sum(g["seconds"] or 0.0 for g in out) / 3600, 2),
+            "runs_without_estimate": sum(g["runs"] for g in out if g["seconds"] is None),
+            "missing": missing}
 
 
 # -- routes -----------------------------------------------------------------------------------

@@ -158,7 +158,7 @@ def test_plan_says_what_the_rows_hold_and_writes_the_rest(tmp_path):
     want = {k for k, s in expand(validate(body)) if s["method"] == "c3dm"}
     assert {k for k, _ in expand(validate(missing))} == want  # exactly the runs left
 
-    assert "older_versions" not in group
+    assert group["held_as"] == []
     text = _cli("sweep", "plan", sweep, "--rows", rows / "done.jsonl").stdout.decode()
     assert "4 runs; 2 in the rows" in text and "2 to run" in text
     assert "method=c3dm  (seeds 0, 1; no like runs in the rows)" in text
@@ -175,7 +175,7 @@ def test_plan_says_what_the_rows_hold_and_writes_the_rest(tmp_path):
     (rows / "older.jsonl").write_text(_timed_rows({**body, "grid": {"method": ["c3dm"]}},
                                                   60.0, version=1))
     [group] = json.loads(_cli("sweep", "plan", sweep, "--rows", rows, "--json").stdout)["groups"]
-    assert group["runs"] == 2 and group["older_versions"] == [1]
+    assert group["runs"] == 2 and group["held_as"] == ["method version 1"]
 
     read, write = os.pipe()  # `c3dm sweep plan ... | head`, the reader gone before a line
     os.close(read)
