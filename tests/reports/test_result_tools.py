@@ -53,7 +53,7 @@ def include_method(include: dict) -> str:
 @pytest.mark.parametrize("study", ["precision-study", "sim-gap-study"])
 def test_precision_studies_run_at_the_budgets_the_rule_chose(study):
     chosen = chosen_budgets(RESULTS / "2026-12-18-precision" / "rows-budgets.jsonl")
-    assert len(chosen) == 15  # five methods x three tasks
+    assert len(chosen) >= 15  # five methods x three tasks, and NGDF where its rows are
     sweep = json.loads((ROOT / "sweeps" / f"{study}.json").read_text())
     for include in sweep["include"]:
         key = include_method(include), include["task"]

@@ -12,7 +12,8 @@ a 100 % median with 1000, but over 5 seeds they give 100 / 86 / 100 / 52 / 100 %
     .venv/bin/python docs/results/2026-12-16-budgets/choose.py [rows.jsonl ...]   # a markdown table
 
 Without arguments it reads this folder's rows; ``docs/results/2026-12-18-budgets-baselines``
-uses it on its own rows.
+uses it on its own rows. A candidate short of seeds (still running) is shown but not chosen
+("incomplete: ..." says which could still change the choice).
 """
 
 import argparse
@@ -72,13 +73,15 @@ print("| method | version | task | " + " | ".join(f"{e} epochs" for e in budgets
 print("|---|---|---|" + "---|" * (len(budgets) + 1))
 for (method, version, task), by in sorted(cells.items()):
     med = {e: statistics.mean(v.values()) for e, v in by.items()}
-    best = max(med.values())
-    chosen = min(e for e, m in med.items() if m == best)
-    # a candidate with fewer seeds than the others can only change the choice if it is
-    # shorter than the chosen one or the mean is below 100 % (a longer one can at best tie,
-    # and a tie goes to the smaller); budgets that are no candidate of this cell (no row at
-    # all) are not flagged: the rows cannot tell a budget not posted from one not run
+    # the choice is among the candidates with every seed: one short of seeds is shown, not
+    # chosen (one seed's 98 % is no mean over three), and flagged where it could still change
+    # the choice: shorter than the chosen one, or the best mean below 100 % (a longer one can
+    # at best tie, and a tie goes to the smaller); budgets that are no candidate of this cell
+    # (no row at all) are not flagged: the rows cannot tell a budget not posted from one not run
     n = max(len(v) for v in by.values())
+    complete = {e: m for e, m in med.items() if len(by[e]) == n}
+    best = max(complete.values())
+    chosen = min(e for e, m in complete.items() if m == best)
     missing = [e for e in by if len(by[e]) < n and (e < chosen or best < 1)]
 
     row_cells = []
