@@ -174,8 +174,10 @@ def plan(runs: list[tuple[str, dict]], axes_named: list[str], rows: list[RunResu
     their seeds, a cost from like runs in the rows (:func:`_like_seconds`: their wall time,
     on the machine they came from) and, where the rows hold the same settings under another
     key, at which versions (``held_as``)."""
+    from c3dm.methods import methods
     from reports.rows import cell_spec, flat_items
 
+    known = methods()
     held = {r.key for r in rows}
     missing = [s for key, s in runs if key not in held]
     keys = {k for k, _ in runs}
@@ -186,7 +188,7 @@ def plan(runs: list[tuple[str, dict]], axes_named: list[str], rows: list[RunResu
         if not m.get("model_reused") and isinstance(m.get("wall_seconds"), int | float):
             cost.setdefault(tuple(r.run.spec.get(k) for k in LIKE), []).append(
                 float(m["wall_seconds"]))
-        if r.key not in keys and r.run.spec.get("method"):
+        if r.key not in keys and r.run.spec.get("method") in known:  # a renamed one: no
             older.setdefault((cell_spec(r.run.spec), r.run.spec.get("seed")), _versions(r))
     flats = {k: dict(flat_items(s)) for k, s in runs}
     axes = [a for a in axes_named if a != "seed"
