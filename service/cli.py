@@ -439,12 +439,13 @@ computed them).
 """
 
 def _row_results(paths: list[str]) -> list:
-    from reports.results import RowError, group, parse_lines
+    from reports.results import RowError
+    from service.results import read_rows, row_files
 
     files = []
     for p in map(Path, paths):
         if p.is_dir():
-            files += sorted(p.rglob("*.jsonl"))
+            files += row_files(p)
         elif p.is_file():
             files.append(p)
         else:
@@ -452,12 +453,10 @@ def _row_results(paths: list[str]) -> list:
     out = []
     for f in files:
         try:
-            out += group(parse_lines(f.read_text(encoding="utf-8")))
-        except (OSError, UnicodeDecodeError) as exc:
-            raise UsageError(f"{f}: cannot read it: {exc}") from None
+            out += read_rows(f)
         except RowError as exc:
             d = exc.details[0]
-            raise UsageError(f"{f}: {d['path']}: {d['message']}") from None
+            raise UsageError(f"{d['path']}: {d['message']}") from None
     return out
 
 
@@ -479,7 +478,6 @@ def _where(terms: list[str]) -> dict:
 def sweep_plan(body, rows: list, where: dict | None = None) -> dict:
     """:func:`service.results.plan` of the sweep ``body`` (only its runs matching ``where``);
     an invalid sweep or filter is a usage error."""
-    from reports.rows import flat_items
     from service.errors import ApiError
     from service.results import plan
     from service.sweeps import expand, validate
@@ -490,14 +488,13 @@ def sweep_plan(body, rows: list, where: dict | None = None) -> dict:
     except ApiError as exc:
         places = "; ".join(f"{d['path']}: {d['message']}" for d in exc.details[:5])
         raise UsageError(exc.message + (f" ({places})" if places else "")) from None
-    for field, value in (where or {}).items():
-        flats = [dict(flat_items(s)) for _, s in runs]
-        if not any(field in f for f in flats):
-            raise UsageError(f"--where {field}: no run of the sweep has that setting")
-        runs = [run for run, f in zip(runs, flats, strict=True) if f.get(field) == value]
     named = [*spec.grid, *(f"policy.{p}" if k == "policy" else k for e in spec.include
                            for k in e for p in (e[k] if k == "policy" else [None]))]
-    return plan(runs, list(dict.fromkeys(named)), rows)
+    try:
+        return plan(runs, list(dict.fromkeys(named)), rows, where)
+    except KeyError as exc:
+        raise UsageError(f"--where {exc.args[0]}: no run of the sweep has that setting") \
+            from None
 
 
 def cmd_plan(args) -> int:

@@ -109,19 +109,27 @@ def import_results(store: Store, data_dir: Path, results: list[RunResult],
     return out
 
 
+def read_rows(path: Path) -> list[RunResult]:
+    """The runs of one row file. Raises :class:`RowError` naming the file for one that
+    cannot be read or does not validate."""
+    try:
+        return group(parse_lines(Path(path).read_text(encoding="utf-8")))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise RowError([{"path": str(path), "message": f"cannot read it: {exc}"}]) from None
+    except RowError as exc:
+        raise RowError([{**d, "path": f"{path}: {d['path']}"} for d in exc.details]) from None
+
+
+def row_files(folder: Path) -> list[Path]:
+    """Every ``*.jsonl`` under ``folder``, sorted (on a conflict the first file wins)."""
+    return sorted(Path(folder).rglob("*.jsonl"))
+
+
 def load_dir(store: Store, data_dir: Path, folder: Path) -> dict:
-    """Import every ``*.jsonl`` under ``folder`` (sorted: on a conflict the first file wins).
-    Raises :class:`RowError` naming the file for one that does not validate."""
+    """Import every row file under ``folder`` (:func:`row_files`, :func:`read_rows`)."""
     total = {"files": 0, "runs": 0, "imported": 0, "unchanged": 0, "conflicts": 0}
-    for path in sorted(Path(folder).rglob("*.jsonl")):
-        try:
-            results = group(parse_lines(path.read_text(encoding="utf-8")))
-        except (OSError, UnicodeDecodeError) as exc:
-            raise RowError([{"path": str(path), "message": f"cannot read it: {exc}"}]) from None
-        except RowError as exc:
-            raise RowError([{**d, "path": f"{path}: {d['path']}"} for d in exc.details]) \
-                from None
-        got = import_results(store, data_dir, results, str(path))
+    for path in row_files(folder):
+        got = import_results(store, data_dir, read_rows(path), str(path))
         total["files"] += 1
         for k in ("runs", "imported", "unchanged"):
             total[k] += got[k]
@@ -166,8 +174,10 @@ def _versions(result: RunResult) -> str:
     return ", ".join(got) or "another key"
 
 
-def plan(runs: list[tuple[str, dict]], axes_named: list[str], rows: list[RunResult]) -> dict:
-    """What of a sweep's ``runs`` (``expand``'s ``(key, resolved)``) the ``rows`` hold:
+def plan(runs: list[tuple[str, dict]], axes_named: list[str], rows: list[RunResult],
+         where: dict | None = None) -> dict:
+    """What of a sweep's ``runs`` (``expand``'s ``(key, resolved)``; only those whose flat
+    settings match ``where``, :class:`KeyError` for a setting no run has) the ``rows`` hold:
     ``{"runs", "held", "to_run", "groups", "estimate_cpu_hours", "runs_without_estimate",
     "missing"}``. A group is the runs to do that agree on every setting of ``axes_named`` (the
     sweep file's axes and include keys) that varies among ``runs``, but the seed; it has
@@ -178,6 +188,11 @@ def plan(runs: list[tuple[str, dict]], axes_named: list[str], rows: list[RunResu
     from reports.rows import cell_spec, flat_items
 
     known = methods()
+    flats = {k: dict(flat_items(s)) for k, s in runs}
+    for field, value in (where or {}).items():
+        if not any(field in f for f in flats.values()):
+            raise KeyError(field)
+        runs = [(k, s) for k, s in runs if flats[k].get(field) == value]
     held = {r.key for r in rows}
     missing = [s for key, s in runs if key not in held]
     keys = {k for k, _ in runs}
@@ -190,7 +205,6 @@ def plan(runs: list[tuple[str, dict]], axes_named: list[str], rows: list[RunResu
                 float(m["wall_seconds"]))
         if r.key not in keys and r.run.spec.get("method") in known:  # a renamed one: no
             older.setdefault((cell_spec(r.run.spec), r.run.spec.get("seed")), _versions(r))
-    flats = {k: dict(flat_items(s)) for k, s in runs}
     axes = [a for a in axes_named if a != "seed"
             and len({repr(f.get(a)) for f in flats.values()}) > 1]
     groups: dict[str, dict] = {}
