@@ -193,6 +193,44 @@ def compare(rows_a: Sequence[dict], rows_b: Sequence[dict], metric: str = "succe
     return Comparison(metric, a, b, a.mean - b.mean, (lo, hi), lo > 0 or hi < 0)
 
 
+def _episodes_by_seed(row: dict, metric: str) -> dict | None:
+    key = EPISODE_KEYS.get(metric)
+    eps = row.get("episodes") or []
+    got = {e.get("seed"): e.get(key) for e in eps}
+    if key is None or not got or None in got \
+            or not all(isinstance(v, int | float) for v in got.values()):
+        return None
+    return {k: float(v) for k, v in got.items()}
+
+
+def compare_paired(rows_a: Sequence[dict], rows_b: Sequence[dict],
+                   metric: str = "success_rate", n_boot: int = N_BOOT, seed: int = 0,
+                   level: float = LEVEL) -> Comparison:
+    """Cell ``a`` against cell ``b`` on the same units: runs paired by their seed, episodes
+    by their episode seed (e.g. the same models evaluated in two simulators, or at two
+    inference settings). ``diff`` is the mean over paired seeds of the mean paired episode
+    difference (runs without episode rows: their run values' difference); the bootstrap
+    resamples seeds, then episodes within a seed, the same draw for both cells, so what the
+    two share (a seed's training, an episode's scene) cancels. Only seeds in both count."""
+    a, b = aggregate(rows_a, metric, n_boot, seed, level), aggregate(rows_b, metric, n_boot,
+                                                                   seed, level)
+    by_seed = [{(r.get("spec") or {}).get("seed"): r for r in rows if is_finished(r)
+                and run_value(r, metric) is not None} for rows in (rows_a, rows_b)]
+    runs = []
+    for s in sorted(set(by_seed[0]) & set(by_seed[1]), key=lambda x: (x is None, x or 0)):
+        ra, rb = by_seed[0][s], by_seed[1][s]
+        ea, eb = _episodes_by_seed(ra, metric), _episodes_by_seed(rb, metric)
+        common = sorted(set(ea) & set(eb)) if ea is not None and eb is not None else []
+        d = np.asarray([ea[k] - eb[k] for k in common]) if common \
+            else np.asarray([run_value(ra, metric) - run_value(rb, metric)])
+        runs.append((float(d.mean()), d, s))
+    if not runs:
+        return Comparison(metric, a, b, None, None, False)
+    lo, hi = _interval(_replicates(runs, n_boot, np.random.default_rng(seed)), level)
+    diff = float(np.mean([v for v, _, _ in runs]))
+    return Comparison(metric, a, b, diff, (lo, hi), lo > 0 or hi < 0)
+
+
 def fmt(metric: str, x: float | None, digits: int | None = None) -> str:
     """A value as shown: success in % with one decimal, others with 3 significant digits."""
     if x is None:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from report_rows import make_row, outcomes
 
-from reports.stats import aggregate, compare, fmt
+from reports.stats import aggregate, compare, compare_paired, fmt
 
 
 def _three():
@@ -60,6 +60,29 @@ def test_compare_real_gap_and_no_gap():
     same = compare(hi, hi)  # independent streams: the interval has width
     assert same.diff == 0 and not same.real and same.ci95[0] < 0 < same.ci95[1]
     assert not compare(hi, []).real and compare(hi, []).diff is None
+
+
+def test_paired_compare_cancels_what_the_cells_share():
+    # the same three models in two simulators: seeds differ a lot, the second loses the
+    # first 3 successes of each seed
+    rng = np.random.default_rng(7)
+    base = [rng.permutation(outcomes(k, 50)) for k in (10, 45, 30)]
+    a = [make_row(f"a{s}", {"task": "synthetic", "seed": s}, o) for s, o in enumerate(base)]
+    b_out = []
+    for o in base:
+        o = o.copy()
+        o[np.flatnonzero(o)[:3]] = 0
+        b_out.append(o)
+    b = [make_row(f"b{s}", {"task": "synthetic", "seed": s}, o) for s, o in enumerate(b_out)]
+    unpaired, paired = compare(a, b), compare_paired(a, b)
+    assert unpaired.diff == pytest.approx(0.06) and not unpaired.real
+    assert paired.diff == pytest.approx(0.06) and paired.real
+    assert 0 < paired.ci95[0] <= 0.06 <= paired.ci95[1] <= 0.12 < unpaired.ci95[1]
+    same = compare_paired(a, a)
+    assert same.diff == 0 and same.ci95 == (0.0, 0.0) and not same.real
+    # only the seeds both cells have are paired
+    assert compare_paired(a[:2], b).diff == pytest.approx(0.06)
+    assert compare_paired(a, []).diff is None and not compare_paired(a, []).real
 
 
 @pytest.mark.parametrize("p,seeds,n", [(0.7, 3, 40), (0.4, 1, 60)])
