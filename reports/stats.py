@@ -87,11 +87,12 @@ class Comparison:
     diff: float | None
     ci95: tuple[float, float] | None
     real: bool
+    paired: bool = False  # by seed and episode seed (:func:`compare_paired`)
 
     def to_dict(self) -> dict:
         return {"metric": self.metric, "diff": self.diff,
                 "ci95": list(self.ci95) if self.ci95 else None, "real": self.real,
-                "a": self.a.to_dict(), "b": self.b.to_dict()}
+                "paired": self.paired, "a": self.a.to_dict(), "b": self.b.to_dict()}
 
 
 def higher_is_better(metric: str) -> bool:
@@ -179,9 +180,26 @@ def aggregate(rows: Sequence[dict], metric: str = "success_rate", n_boot: int = 
     return out
 
 
+def same_models(rows_a: Sequence[dict], rows_b: Sequence[dict]) -> bool:
+    """Whether two cells are the same trained models evaluated twice: the same seeds, and
+    each seed's run in both with the same model stage key (``metrics.cache_keys.model``)."""
+    def models(rows):
+        return {(r.get("spec") or {}).get("seed"):
+                ((r.get("metrics") or {}).get("cache_keys") or {}).get("model")
+                for r in rows if is_finished(r)}
+
+    a, b = models(rows_a), models(rows_b)
+    return bool(a) and a == b and None not in a.values()
+
+
 def compare(rows_a: Sequence[dict], rows_b: Sequence[dict], metric: str = "success_rate",
-            n_boot: int = N_BOOT, seed: int = 0, level: float = LEVEL) -> Comparison:
-    """Cell ``a`` against cell ``b``: ``diff = mean(a) - mean(b)`` and its interval."""
+            n_boot: int = N_BOOT, seed: int = 0, level: float = LEVEL,
+            paired: bool | None = None) -> Comparison:
+    """Cell ``a`` against cell ``b``: ``diff = mean(a) - mean(b)`` and its interval. The
+    cells are resampled independently, unless they are paired (:func:`compare_paired`):
+    ``paired=None`` pairs them where they are the same models (:func:`same_models`)."""
+    if paired or (paired is None and same_models(rows_a, rows_b)):
+        return compare_paired(rows_a, rows_b, metric, n_boot, seed, level)
     ra, rb = _per_run(rows_a, metric), _per_run(rows_b, metric)
     rng = np.random.default_rng(seed)
     a, b = aggregate(rows_a, metric, n_boot, seed, level), aggregate(rows_b, metric, n_boot,
@@ -225,10 +243,10 @@ def compare_paired(rows_a: Sequence[dict], rows_b: Sequence[dict],
             else np.asarray([run_value(ra, metric) - run_value(rb, metric)])
         runs.append((float(d.mean()), d, s))
     if not runs:
-        return Comparison(metric, a, b, None, None, False)
+        return Comparison(metric, a, b, None, None, False, paired=True)
     lo, hi = _interval(_replicates(runs, n_boot, np.random.default_rng(seed)), level)
     diff = float(np.mean([v for v, _, _ in runs]))
-    return Comparison(metric, a, b, diff, (lo, hi), lo > 0 or hi < 0)
+    return Comparison(metric, a, b, diff, (lo, hi), lo > 0 or hi < 0, paired=True)
 
 
 def fmt(metric: str, x: float | None, digits: int | None = None) -> str:

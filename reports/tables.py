@@ -262,8 +262,9 @@ def comparison_text(metric: str, c: dict) -> str:
     u = "pts" if unit(metric) == "%" else unit(metric)
     lo, hi = c["ci95"]
     verdict = "a real gap" if c["real"] else "not a clear gap (the interval includes 0)"
+    paired = " (the same models: paired by seed and episode)" if c.get("paired") else ""
     return (f"{c['column']}: {c['best']} − {c['runner_up']} = {fmt(metric, c['diff'])} {u} "
-            f"[{fmt(metric, lo)}, {fmt(metric, hi)}], {verdict}").replace("  ", " ")
+            f"[{fmt(metric, lo)}, {fmt(metric, hi)}]{paired}, {verdict}").replace("  ", " ")
 
 
 # --- exports -----------------------------------------------------------------------------

@@ -15,12 +15,14 @@ bootstrap interval (``reports.stats.compare``) and whether it excludes 0 (a real
     .venv/bin/python docs/results/cells.py ROWS.jsonl --by method,task \
         --diff method=c3dm,diffusion-policy
 
-With ``--paired`` the two cells are taken as the same units (``reports.stats.compare_paired``:
-runs paired by seed, episodes by episode seed), as when the same models are evaluated in
-two simulators or at two inference settings; the interval is then of the paired difference:
+Two cells that are the same models evaluated twice (the same seeds and model stage keys: two
+simulators, two inference settings) are compared paired (``reports.stats.compare_paired``:
+runs paired by seed, episodes by episode seed, so what they share cancels); any others
+independently. ``--pairing paired`` or ``independent`` says which instead:
 
     .venv/bin/python docs/results/cells.py docs/results/2026-12-18-sim-gap/rows.jsonl \
-        --by method,task,backend,eval_backend,demos --diff eval_backend=mujoco,pybullet --paired
+        --by method,task,backend,eval_backend,demos,eval_depth_noise \
+        --diff eval_backend=mujoco,pybullet [--pairing independent]
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from pathlib import Path
 
 from reports.cli import _rows_from_files
 from reports.rows import cell_spec, is_finished, spec_get
-from reports.stats import aggregate, compare, compare_paired
+from reports.stats import aggregate, compare
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -44,8 +46,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--also", default="", help="comma-separated metrics to show as means")
     p.add_argument("--diff", default="", metavar="AXIS=A,B",
                    help="also print cell A minus cell B of this axis, per pair of cells")
-    p.add_argument("--paired", action="store_true",
-                   help="with --diff: pair the cells' runs by seed and episodes by episode seed")
+    p.add_argument("--pairing", choices=("auto", "paired", "independent"), default="auto",
+                   help="with --diff: pair the cells by seed and episode seed (auto: where "
+                        "they are the same models)")
     args = p.parse_args(argv)
     diff = None
     if args.diff:
@@ -54,8 +57,8 @@ def main(argv: list[str] | None = None) -> int:
         if not axis or len(pair) != 2:
             p.error(f"--diff takes AXIS=A,B, got {args.diff!r}")
         diff = (axis, pair)
-    if args.paired and diff is None:
-        p.error("--paired goes with --diff")
+    if args.pairing != "auto" and diff is None:
+        p.error("--pairing goes with --diff")
     for f in args.files:
         if not Path(f).is_file():
             p.error(f"no such file: {f}")
@@ -90,12 +93,13 @@ def main(argv: list[str] | None = None) -> int:
                                  f"{st.n_runs} x {st.n_episodes // max(1, st.n_runs)}",
                                  *extra]) + " |")
     if diff is not None:
-        _print_diffs(keyed, by, diff, args.metric, 100 if pct else 1, args.paired)
+        _print_diffs(keyed, by, diff, args.metric, 100 if pct else 1,
+                     {"auto": None, "paired": True, "independent": False}[args.pairing])
     return 0
 
 
 def _print_diffs(cells: list[list[dict]], by: list[str], diff, metric: str, scale: int,
-                 paired: bool = False) -> None:
+                 paired: bool | None) -> None:
     axis, (a, b) = diff
     rest = [x for x in by if x != axis]
     groups: dict[tuple, dict[str, list[dict]]] = defaultdict(dict)
@@ -111,17 +115,18 @@ def _print_diffs(cells: list[list[dict]], by: list[str], diff, metric: str, scal
                      f"add one of {', '.join(differ)} to --by")
         pair[value] = rs
     print()
-    head = [*rest, f"{a} - {b}" + (" (paired)" if paired else ""), "95 % interval",
-            "a real gap?"]
+    head = [*rest, f"{a} - {b}", "95 % interval", "a real gap?", "paired?"]
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
     for key, pair in groups.items():
         if len(pair) < 2:
             continue
-        c = (compare_paired if paired else compare)(pair[a], pair[b], metric)
+        c = compare(pair[a], pair[b], metric, paired=paired)
+        if c.diff is None:
+            continue
         ci = f"[{c.ci95[0] * scale:+.1f}, {c.ci95[1] * scale:+.1f}]" if c.ci95 else "-"
-        print("| " + " | ".join([*key, f"{c.diff * scale:+.1f}", ci,
-                                 "yes" if c.real else "no"]) + " |")
+        print("| " + " | ".join([*key, f"{c.diff * scale:+.1f}", ci, "yes" if c.real else "no",
+                                 "yes" if c.paired else "no"]) + " |")
 
 
 if __name__ == "__main__":

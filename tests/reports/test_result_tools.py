@@ -70,24 +70,25 @@ def test_a_headline_cell_is_what_its_rows_give():
     assert f"**{mean}** [{lo}, {hi.removesuffix('.0')}]" in (folder / "RUN.md").read_text()
 
 
-def test_a_paired_difference_pairs_the_same_models_and_refuses_a_cell_it_cannot_tell_apart():
+def test_a_difference_of_the_same_models_is_paired_and_two_cells_it_cannot_tell_apart_refused():
     rows = str(RESULTS / "2026-12-18-sim-gap" / "rows.jsonl")
     by = "method,task,backend,eval_backend,demos"
-    args = [rows, "--by", by, "--diff", "eval_backend=mujoco,pybullet", "--paired"]
+    args = [rows, "--by", by, "--diff", "eval_backend=mujoco,pybullet"]
     proc = subprocess.run([sys.executable, str(RESULTS / "cells.py"), *args], cwd=ROOT,
                           capture_output=True, text=True, timeout=120,
                           env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert proc.returncode != 0 and "add one of eval_depth_noise to --by" in proc.stderr
     args[2] = by + ",eval_depth_noise"
-    paired, unpaired = tool(RESULTS / "cells.py", *args), tool(RESULTS / "cells.py", *args[:-1])
+    paired = tool(RESULTS / "cells.py", *args)  # the same models in two simulators: auto
+    unpaired = tool(RESULTS / "cells.py", *args, "--pairing", "independent")
 
     def gap(table):  # C3DM hang-cup with 5 MuJoCo demos, exact depth: MuJoCo - pybullet
         line = next(x for x in table.splitlines()
                     if x.startswith("| c3dm | hang-cup | mujoco | 5 | none |"))
-        diff, interval = [c.strip() for c in line.strip("|").split("|")][5:7]
+        diff, interval, _, was_paired = [c.strip() for c in line.strip("|").split("|")][5:9]
         lo, hi = (float(v) for v in interval.strip("[]").split(", "))
-        return float(diff), hi - lo
+        return float(diff), hi - lo, was_paired
 
-    assert "mujoco - pybullet (paired)" in paired
-    (d_p, w_p), (d_u, w_u) = gap(paired), gap(unpaired)
+    (d_p, w_p, p_p), (d_u, w_u, p_u) = gap(paired), gap(unpaired)
+    assert (p_p, p_u) == ("yes", "no")
     assert d_p == d_u and w_p < w_u / 2  # the same difference, its seeds' spread cancelled

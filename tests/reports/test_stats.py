@@ -83,6 +83,14 @@ def test_paired_compare_cancels_what_the_cells_share():
     # only the seeds both cells have are paired
     assert compare_paired(a[:2], b).diff == pytest.approx(0.06)
     assert compare_paired(a, []).diff is None and not compare_paired(a, []).real
+    # compare() pairs on its own where the cells are the same models (their model stage keys)
+    assert not compare(a, b).paired
+    for rows in (a, b):
+        for r in rows:
+            r["metrics"]["cache_keys"] = {"model": f"m{r['spec']['seed']}"}
+    auto = compare(a, b)
+    assert auto.paired and auto.ci95 == paired.ci95 and auto.to_dict()["paired"]
+    assert not compare(a, b, paired=False).paired
 
 
 @pytest.mark.parametrize("p,seeds,n", [(0.7, 3, 40), (0.4, 1, 60)])
