@@ -128,9 +128,15 @@ def test_a_restarted_coordinator_reattaches_to_a_ray_run(ray_app, ray_cluster):
     assert done["status"] == "succeeded"
     r = _get(again, f"/runs/{run['id']}")
     assert r["attempts"] == 1 and _attempts(again, run["id"]) == ["succeeded"]
+    # none lost, none twice across the restart: the run folder's events.jsonl holds every
+    # event of the attempt once, in order; the stored ones are those but the heartbeats
+    # (proof of life only: a run slower than heartbeat_s sends some, and they take a seq)
+    on_disk = [json.loads(line) for line in (again.data_dir / "runs" / run["id"] /
+                                             "events.jsonl").read_text().splitlines()]
+    assert [e["seq"] for e in on_disk] == list(range(len(on_disk)))
     events = _get(again, f"/runs/{run['id']}/events?limit=1000")["items"]
-    seqs = [e["seq"] for e in events]
-    assert seqs == list(range(len(seqs)))  # none lost, none twice across the restart
+    assert [e["seq"] for e in events] == [e["seq"] for e in on_disk
+                                          if e["event"] != "heartbeat"]
 
 
 def test_a_lost_node_sends_its_run_to_the_retry_path(ray_app, ray_cluster):
