@@ -26,6 +26,7 @@ episode seeds: conservative, and valid when the two cells' episodes differ.
 
 from __future__ import annotations
 
+import contextlib
 import numbers
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -198,8 +199,11 @@ def compare(rows_a: Sequence[dict], rows_b: Sequence[dict], metric: str = "succe
     """Cell ``a`` against cell ``b``: ``diff = mean(a) - mean(b)`` and its interval. The
     cells are resampled independently, unless they are paired (:func:`compare_paired`):
     ``paired=None`` pairs them where they are the same models (:func:`same_models`)."""
-    if paired or (paired is None and same_models(rows_a, rows_b)):
+    if paired:
         return compare_paired(rows_a, rows_b, metric, n_boot, seed, level)
+    if paired is None and same_models(rows_a, rows_b):
+        with contextlib.suppress(ValueError):  # their episodes differ: independent
+            return compare_paired(rows_a, rows_b, metric, n_boot, seed, level)
     ra, rb = _per_run(rows_a, metric), _per_run(rows_b, metric)
     rng = np.random.default_rng(seed)
     a, b = aggregate(rows_a, metric, n_boot, seed, level), aggregate(rows_b, metric, n_boot,
@@ -229,7 +233,9 @@ def compare_paired(rows_a: Sequence[dict], rows_b: Sequence[dict],
     inference settings). ``diff`` is the mean over paired seeds of the mean paired episode
     difference (runs without episode rows: their run values' difference); the bootstrap
     resamples seeds, then episodes within a seed, the same draw for both cells, so what the
-    two share (a seed's training, an episode's scene) cancels. Only seeds in both count."""
+    two share (a seed's training, an episode's scene) cancels. Only seeds in both count.
+    :class:`ValueError` where a seed's two runs have episode rows of different episodes (the
+    same models on validation and on test, say): those do not pair."""
     a, b = aggregate(rows_a, metric, n_boot, seed, level), aggregate(rows_b, metric, n_boot,
                                                                    seed, level)
     by_seed = [{(r.get("spec") or {}).get("seed"): r for r in rows if is_finished(r)
@@ -238,8 +244,9 @@ def compare_paired(rows_a: Sequence[dict], rows_b: Sequence[dict],
     for s in sorted(set(by_seed[0]) & set(by_seed[1]), key=lambda x: (x is None, x or 0)):
         ra, rb = by_seed[0][s], by_seed[1][s]
         ea, eb = _episodes_by_seed(ra, metric), _episodes_by_seed(rb, metric)
-        common = sorted(set(ea) & set(eb)) if ea is not None and eb is not None else []
-        d = np.asarray([ea[k] - eb[k] for k in common]) if common \
+        if ea is not None and eb is not None and ea.keys() != eb.keys():
+            raise ValueError(f"seed {s}: the two runs were evaluated on different episodes")
+        d = np.asarray([ea[k] - eb[k] for k in sorted(ea)]) if ea is not None and eb is not None \
             else np.asarray([run_value(ra, metric) - run_value(rb, metric)])
         runs.append((float(d.mean()), d, s))
     if not runs:

@@ -121,7 +121,10 @@ def _print_diffs(cells: list[list[dict]], by: list[str], diff, metric: str, scal
     for key, pair in groups.items():
         if len(pair) < 2:
             continue
-        c = compare(pair[a], pair[b], metric, paired=paired)
+        try:
+            c = compare(pair[a], pair[b], metric, paired=paired)
+        except ValueError as exc:  # --pairing paired, and the episodes do not pair
+            sys.exit(f"cells.py: --pairing paired: {', '.join(key)}: {exc}")
         if c.diff is None:
             continue
         ci = f"[{c.ci95[0] * scale:+.1f}, {c.ci95[1] * scale:+.1f}]" if c.ci95 else "-"

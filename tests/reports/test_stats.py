@@ -91,6 +91,12 @@ def test_paired_compare_cancels_what_the_cells_share():
     auto = compare(a, b)
     assert auto.paired and auto.ci95 == paired.ci95 and auto.to_dict()["paired"]
     assert not compare(a, b, paired=False).paired
+    # the same models on other episodes (validation against test, say) do not pair
+    for r in b:
+        r["episodes"] = [{**e, "seed": e["seed"] + 10**15} for e in r["episodes"]]
+    assert not compare(a, b).paired and compare(a, b).diff == pytest.approx(0.06)
+    with pytest.raises(ValueError, match="different episodes"):
+        compare_paired(a, b)
 
 
 @pytest.mark.parametrize("p,seeds,n", [(0.7, 3, 40), (0.4, 1, 60)])
