@@ -231,11 +231,11 @@ def compare_paired(rows_a: Sequence[dict], rows_b: Sequence[dict],
     """Cell ``a`` against cell ``b`` on the same units: runs paired by their seed, episodes
     by their episode seed (e.g. the same models evaluated in two simulators, or at two
     inference settings). ``diff`` is the mean over paired seeds of the mean paired episode
-    difference (runs without episode rows: their run values' difference); the bootstrap
+    difference; the bootstrap
     resamples seeds, then episodes within a seed, the same draw for both cells, so what the
     two share (a seed's training, an episode's scene) cancels. Only seeds in both count.
-    :class:`ValueError` where a seed's two runs have episode rows of different episodes (the
-    same models on validation and on test, say): those do not pair."""
+    :class:`ValueError` where a seed's two runs do not have episode rows of the same episodes
+    (the same models on validation and on test, say, or rows without episodes)."""
     a, b = aggregate(rows_a, metric, n_boot, seed, level), aggregate(rows_b, metric, n_boot,
                                                                    seed, level)
     by_seed = [{(r.get("spec") or {}).get("seed"): r for r in rows if is_finished(r)
@@ -244,10 +244,11 @@ def compare_paired(rows_a: Sequence[dict], rows_b: Sequence[dict],
     for s in sorted(set(by_seed[0]) & set(by_seed[1]), key=lambda x: (x is None, x or 0)):
         ra, rb = by_seed[0][s], by_seed[1][s]
         ea, eb = _episodes_by_seed(ra, metric), _episodes_by_seed(rb, metric)
-        if ea is not None and eb is not None and ea.keys() != eb.keys():
+        if ea is None or eb is None:
+            raise ValueError(f"seed {s}: a run without episode rows to pair")
+        if ea.keys() != eb.keys():
             raise ValueError(f"seed {s}: the two runs were evaluated on different episodes")
-        d = np.asarray([ea[k] - eb[k] for k in sorted(ea)]) if ea is not None and eb is not None \
-            else np.asarray([run_value(ra, metric) - run_value(rb, metric)])
+        d = np.asarray([ea[k] - eb[k] for k in sorted(ea)])
         runs.append((float(d.mean()), d, s))
     if not runs:
         return Comparison(metric, a, b, None, None, False, paired=True)

@@ -97,6 +97,11 @@ def test_paired_compare_cancels_what_the_cells_share():
     assert not compare(a, b).paired and compare(a, b).diff == pytest.approx(0.06)
     with pytest.raises(ValueError, match="different episodes"):
         compare_paired(a, b)
+    for r in b:  # nor do runs without episode rows
+        r["episodes"] = None
+    assert not compare(a, b).paired
+    with pytest.raises(ValueError, match="without episode rows"):
+        compare_paired(a, b)
 
 
 @pytest.mark.parametrize("p,seeds,n", [(0.7, 3, 40), (0.4, 1, 60)])
