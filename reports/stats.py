@@ -236,8 +236,6 @@ def compare_paired(rows_a: Sequence[dict], rows_b: Sequence[dict],
     two share (a seed's training, an episode's scene) cancels. Only seeds in both count.
     :class:`ValueError` where a seed's two runs do not have episode rows of the same episodes
     (the same models on validation and on test, say, or rows without episodes)."""
-    a, b = aggregate(rows_a, metric, n_boot, seed, level), aggregate(rows_b, metric, n_boot,
-                                                                   seed, level)
     by_seed = [{(r.get("spec") or {}).get("seed"): r for r in rows if is_finished(r)
                 and run_value(r, metric) is not None} for rows in (rows_a, rows_b)]
     runs = []
@@ -250,6 +248,8 @@ def compare_paired(rows_a: Sequence[dict], rows_b: Sequence[dict],
             raise ValueError(f"seed {s}: the two runs were evaluated on different episodes")
         d = np.asarray([ea[k] - eb[k] for k in sorted(ea)])
         runs.append((float(d.mean()), d, s))
+    a, b = aggregate(rows_a, metric, n_boot, seed, level), aggregate(rows_b, metric, n_boot,
+                                                                   seed, level)
     if not runs:
         return Comparison(metric, a, b, None, None, False, paired=True)
     lo, hi = _interval(_replicates(runs, n_boot, np.random.default_rng(seed)), level)
