@@ -1,9 +1,11 @@
 """The analysis scripts beside the committed results run as a user runs them (a subprocess, over
 the committed rows), answer ``--help``, and agree with what the studies and their write-ups say:
-the study sweeps run each method at the budget the budgets' rule chooses from the budgets rows,
+the study sweeps run each method at the budget the budgets' rule chooses from the budgets rows
+(with more demonstrations: at least its steps, no more epochs),
 and a RUN.md's headline cell is what ``cells.py`` computes from the rows beside it."""
 
 import json
+import math
 import os
 import re
 import subprocess
@@ -50,14 +52,26 @@ def include_method(include: dict) -> str:
     return "c3dm-mask" if include.get("constrain") == "mask" else include["method"]
 
 
+def steps(epochs: int, demos: int, batch: int = 32) -> int:  # the quick profile's batch
+    return epochs * math.ceil(demos / batch)
+
+
 @pytest.mark.parametrize("study", ["precision-study", "sim-gap-study"])
 def test_precision_studies_run_at_the_budgets_the_rule_chose(study):
+    """At the budgets' 30 demonstrations (or fewer: one step an epoch as well) exactly the
+    chosen epochs; with more demonstrations (the 100-demonstration tier, RUN.md section 6) no
+    more epochs than that and at least its training steps."""
     chosen = chosen_budgets(RESULTS / "2026-12-18-precision" / "rows-budgets.jsonl")
     assert len(chosen) >= 15  # five methods x three tasks, and NGDF where its rows are
     sweep = json.loads((ROOT / "sweeps" / f"{study}.json").read_text())
     for include in sweep["include"]:
         key = include_method(include), include["task"]
-        assert include["epochs"] == chosen[key], (key, include)
+        demos = include.get("demos", sweep["base"].get("demos", 30))
+        if demos <= 30:
+            assert include["epochs"] == chosen[key], (key, include)
+        else:
+            assert steps(chosen[key], 30) <= steps(include["epochs"], demos), (key, include)
+            assert include["epochs"] <= chosen[key], (key, include)
 
 
 def test_a_headline_cell_is_what_its_rows_give():
