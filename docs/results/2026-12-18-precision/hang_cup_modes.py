@@ -17,6 +17,7 @@ default ``method,task_form``; e.g. ``method,eval_backend,eval_depth_noise`` for 
 import argparse
 import json
 import math
+import sys
 from collections import defaultdict
 from pathlib import Path
 
@@ -70,7 +71,13 @@ def main(data: Path, row_files: list[Path], by: tuple[str, ...] = ("method", "ta
     cells = defaultdict(list)  # the --by values -> per-episode (success, mode, pos cm, rot deg,
     #                                                        pick cm)
     other_ok = defaultdict(int)
+    missing = sorted(set(runs) - set(folders))
+    if missing:  # rows imported from another data folder: their rollouts are not here
+        print(f"{len(missing)} of {len(runs)} hang-cup runs have no run folder with rollouts "
+              f"under {data / 'runs'}; left out: {', '.join(missing)}", file=sys.stderr)
     for key, row in sorted(runs.items()):
+        if key not in folders:
+            continue
         s, folder = row["spec"], folders[key]
         eps = [json.loads(x) for x in (folder / "episodes.jsonl").open()]
         env = SimEnv(task="hang-cup", backend=s["eval_backend"], form=s["task_form"],
