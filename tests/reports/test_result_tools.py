@@ -36,16 +36,22 @@ def test_every_tool_answers_help(script):
     assert out.startswith("usage:") and len(out.splitlines()) > 3
 
 
-def chosen_budgets(*rows: Path) -> dict[tuple[str, str], int]:
-    """``choose.py``'s table as {(method, task): chosen epochs}, for the plain candidates (a
-    candidate named by a setting, e.g. ``ibc, policy.bounds=...``, is left out)."""
+def budget_choices(*rows: Path) -> dict[tuple[str, str], tuple[int, int | None]]:
+    """``choose.py``'s table as {(method, task): (chosen epochs, next candidate or None)}, for
+    the plain candidates (a candidate named by a setting, e.g. ``ibc, policy.bounds=...``, is
+    left out)."""
     out = {}
     for line in tool(RESULTS / "2026-12-16-budgets" / "choose.py", *map(str, rows)).splitlines():
         cells = [c.strip() for c in line.strip("|").split("|")]
-        if len(cells) > 3 and (m := re.fullmatch(r"\*\*(\d+)\*\*.*", cells[-1])) \
+        if len(cells) > 4 and (m := re.fullmatch(r"\*\*(\d+)\*\*.*", cells[-2])) \
                 and "," not in cells[0]:
-            out[cells[0], cells[2]] = int(m.group(1))
+            out[cells[0], cells[2]] = int(m.group(1)), \
+                None if cells[-1] == "final" else int(cells[-1])
     return out
+
+
+def chosen_budgets(*rows: Path) -> dict[tuple[str, str], int]:
+    return {key: chosen for key, (chosen, _) in budget_choices(*rows).items()}
 
 
 def include_method(include: dict) -> str:
@@ -72,6 +78,21 @@ def test_precision_studies_run_at_the_budgets_the_rule_chose(study):
         else:
             assert steps(chosen[key], 30) <= steps(include["epochs"], demos), (key, include)
             assert include["epochs"] <= chosen[key], (key, include)
+
+
+def test_the_budget_sweep_plans_every_next_candidate_the_rule_names():
+    """Where the largest candidate won, the rule adds one at 1.5x its epochs (up to 3000):
+    ``sweeps/budgets-precision.json`` must have it, for every method and task."""
+    choices = budget_choices(RESULTS / "2026-12-18-precision" / "rows-budgets.jsonl")
+    sweep = json.loads((ROOT / "sweeps" / "budgets-precision.json").read_text())
+    planned = {(include_method(i), i["task"], i["epochs"]) for i in sweep["include"]}
+    following = {key: nxt for key, (_, nxt) in choices.items() if nxt is not None}
+    assert following  # some choices are not final yet
+    for (method, task), nxt in following.items():
+        assert (method, task, nxt) in planned, (method, task, nxt)
+    # the rule's arithmetic: 1.5x the winner, at most 3000, never where the winner is at 3000
+    for chosen, nxt in choices.values():
+        assert nxt is None or nxt == min(round(1.5 * chosen), 3000) and chosen < 3000
 
 
 def test_a_headline_cell_is_what_its_rows_give():

@@ -9,6 +9,13 @@ seed, which is the failure the rule must see: C3DM's 500 epochs on place-red-in-
 a 100 % median with 1000, but over 5 seeds they give 100 / 86 / 100 / 52 / 100 % against
 100 % x 5 (``docs/results/2026-12-18-c3dm-seed-check``). The mean changes no other choice.
 
+Where the largest candidate wins, the choice is not final: **while the largest candidate wins,
+add one at 1.5x its epochs, up to 3000** (the lab's longest budget; ``docs/results/
+2026-12-18-precision/RUN.md`` section 1b). The last column names that next candidate, or says
+the choice is final (a smaller candidate won, the winner is at 100 % or at 3000). Studies
+before 2026-12-24 chose among the candidates they were given; for them the column says what
+the rule would add.
+
     .venv/bin/python docs/results/2026-12-16-budgets/choose.py [rows.jsonl ...]   # a markdown table
 
 Without arguments it reads this folder's rows; ``docs/results/2026-12-18-budgets-baselines``
@@ -29,6 +36,7 @@ from reports.rows import flat_items
 _ap = argparse.ArgumentParser(description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
 _ap.add_argument("rows", nargs="*", type=Path, help="result-row files (default: this folder's)")
+MAX_EPOCHS = 3000  # the longest budget the rule adds
 paths = _ap.parse_args().rows or [Path(__file__).with_name("rows.jsonl")]
 rows = [row for path in paths for row in map(json.loads, path.read_text().splitlines())
         if row.get("kind") == "run"]
@@ -69,8 +77,8 @@ for row in rows:
 
 budgets = sorted({e for by in cells.values() for e in by})
 print("| method | version | task | " + " | ".join(f"{e} epochs" for e in budgets)
-      + " | chosen |")
-print("|---|---|---|" + "---|" * (len(budgets) + 1))
+      + " | chosen | next candidate |")
+print("|---|---|---|" + "---|" * (len(budgets) + 2))
 for (method, version, task), by in sorted(cells.items()):
     med = {e: statistics.mean(v.values()) for e, v in by.items()}
     # the choice is among the candidates with every seed: one short of seeds is shown, not
@@ -83,6 +91,10 @@ for (method, version, task), by in sorted(cells.items()):
     best = max(complete.values())
     chosen = min(e for e, m in complete.items() if m == best)
     missing = [e for e in by if len(by[e]) < n and (e < chosen or best < 1)]
+    # the next candidate, where the largest complete one won below 100 % (a longer one could
+    # at best tie) and short of MAX_EPOCHS; shown while it runs (flagged "incomplete" above)
+    grow = chosen == max(complete) and best < 1 and chosen < MAX_EPOCHS
+    following = min(round(1.5 * chosen), MAX_EPOCHS) if grow else None
 
     row_cells = []
     for e in budgets:
@@ -90,4 +102,4 @@ for (method, version, task), by in sorted(cells.items()):
         row_cells.append(f"{100 * med[e]:.1f} ({seeds})" if e in by else "-")
     mark = f" (incomplete: {', '.join(map(str, missing))})" if missing else ""
     print(f"| {method} | {version} | {task} | " + " | ".join(row_cells)
-          + f" | **{chosen}**{mark} |")
+          + f" | **{chosen}**{mark} | {following or 'final'} |")
