@@ -428,9 +428,11 @@ anything. The runs the rows do not hold are grouped by the settings the file var
 "like runs" is the median wall time of the rows' runs of the same method, constrain, task
 (either form), observation, demonstrations and epochs that trained their own model (failing
 that, of those at the nearest epochs, scaled by epochs), and the total sums it over the runs
-that have one: a planning figure, for the machine the rows came from. A group whose settings
-the rows hold under another key says at which method or task version (an earlier code
-computed them).
+that have one: a planning figure, for the machine the rows came from. A run that evaluates a
+model another run of the plan trains (an evaluation-only axis) costs what the rows' runs that
+reused a model took, of its method, task, observation and eval backend ("N evaluate a model
+trained here"). A group whose settings the rows hold under another key says at which method
+or task version (an earlier code computed them).
 
   c3dm sweep plan sweeps/precision-study.json
   c3dm sweep plan sweeps/precision-study.json --missing rest.json && c3dm sweep submit rest.json
@@ -497,6 +499,10 @@ def sweep_plan(body, rows: list, where: dict | None = None) -> dict:
             from None
 
 
+def _duration(seconds: float) -> str:
+    return f"{seconds / 60:.0f} min" if seconds >= 90 else f"{seconds:.0f} s"
+
+
 def cmd_plan(args) -> int:
     from c3dm.errors import read_json_arg
 
@@ -527,10 +533,15 @@ def cmd_plan(args) -> int:
         label = " ".join(f"{k}={v}" for k, v in g["settings"].items()) or "(one setting)"
         seeds = ", ".join(str(s) for s in g["seeds"])
         like = "no like runs in the rows"
-        if g["seconds"] is not None:
-            like = (f"like runs {g['seconds'] / g['runs'] / 60:.0f} min each, {g['like_rows']} "
-                    "rows" + (f" at {g['scaled_from_epochs']} epochs, scaled"
-                              if g["scaled_from_epochs"] else ""))
+        if g["like_rows"]:
+            each = (g["seconds"] - g["evaluation_seconds"]) / (g["runs"] - g["evaluations"])
+            like = (f"like runs {_duration(each)} each, "
+                    f"{g['like_rows']} rows" + (f" at {g['scaled_from_epochs']} epochs, scaled"
+                                                if g["scaled_from_epochs"] else ""))
+        if g["evaluations"]:
+            like = ("" if g["evaluations"] == g["runs"] else like + "; ") + \
+                (f"{g['evaluations']} evaluate a model trained here, "
+                 f"{_duration(g['evaluation_seconds'] / g['evaluations'])} each")
         if g["held_as"]:
             like += f"; the rows hold these settings at {' / '.join(g['held_as'])}"
         print(f"  {g['runs']:>4}  {label}  (seeds {seeds}; {like})")

@@ -140,6 +140,7 @@ def load_dir(store: Store, data_dir: Path, folder: Path) -> dict:
 # -- what a sweep's runs the rows hold (c3dm sweep plan) ------------------------------------
 LIKE = ("method", "constrain", "task", "observation", "demos", "epochs")  # a run's cost: not
 # its form, seed or evaluation
+EVAL_LIKE = ("method", "constrain", "task", "observation", "eval_backend")  # an evaluation's
 
 
 def _like_seconds(spec: dict, cost: dict) -> tuple[float, int, int | None] | None:
@@ -183,8 +184,16 @@ def plan(runs: list[tuple[str, dict]], axes_named: list[str], rows: list[RunResu
     sweep file's axes and include keys) that varies among ``runs``, but the seed; it has
     their seeds, a cost from like runs in the rows (:func:`_like_seconds`: their wall time,
     on the machine they came from) and, where the rows hold the same settings under another
-    key, at which versions (``held_as``)."""
+    key, at which versions (``held_as``). A run whose model another run to do trains first
+    (an evaluation-only axis: timesteps, eval backend, depth noise) costs an evaluation: the
+    median wall time of the rows' runs that reused a model, of its :data:`EVAL_LIKE`
+    settings (``evaluations``: how many of the group's runs; without such rows it costs a
+    like run). A model that only a held row trained counts as not trained: the rows travel
+    without the stage cache."""
+    from statistics import median
+
     from c3dm.methods import methods
+    from c3dm.spec import stage_keys
     from reports.rows import cell_spec, flat_items
 
     known = methods()
@@ -197,29 +206,44 @@ def plan(runs: list[tuple[str, dict]], axes_named: list[str], rows: list[RunResu
     missing = [s for key, s in runs if key not in held]
     keys = {k for k, _ in runs}
     cost: dict[tuple, list[float]] = {}
+    eval_cost: dict[tuple, list[float]] = {}
     older: dict[tuple, str] = {}  # the same settings under a key this code no longer gives
     for r in rows:
         m = r.run.metrics
-        if not m.get("model_reused") and isinstance(m.get("wall_seconds"), int | float):
-            cost.setdefault(tuple(r.run.spec.get(k) for k in LIKE), []).append(
-                float(m["wall_seconds"]))
+        if isinstance(m.get("wall_seconds"), int | float):
+            if m.get("model_reused"):
+                eval_cost.setdefault(tuple(r.run.spec.get(k) for k in EVAL_LIKE), []).append(
+                    float(m["wall_seconds"]))
+            else:
+                cost.setdefault(tuple(r.run.spec.get(k) for k in LIKE), []).append(
+                    float(m["wall_seconds"]))
         if r.key not in keys and r.run.spec.get("method") in known:  # a renamed one: no
             older.setdefault((cell_spec(r.run.spec), r.run.spec.get("seed")), _versions(r))
     axes = [a for a in axes_named if a != "seed"
             and len({repr(f.get(a)) for f in flats.values()}) > 1]
     groups: dict[str, dict] = {}
+    trained: set[str] = set()  # model keys a run to do trains
     for key, s in runs:
         if key in held:
             continue
         settings = {a: flats[key][a] for a in axes if flats[key].get(a) is not None}
         g = groups.setdefault(dumps(settings), {
             "settings": settings, "seeds": [], "runs": 0, "seconds": None, "like_rows": 0,
-            "scaled_from_epochs": None, "held_as": []})
+            "scaled_from_epochs": None, "held_as": [], "evaluations": 0,
+            "evaluation_seconds": 0.0})
         g["runs"] += 1
         g["seeds"].append(s.get("seed"))
         was = older.get((cell_spec(s), s.get("seed")))
         if was is not None and was not in g["held_as"]:
             g["held_as"].append(was)
+        model = stage_keys(s)["model"]
+        evaluation = eval_cost.get(tuple(s.get(k) for k in EVAL_LIKE))
+        if model in trained and evaluation:
+            g["evaluations"] += 1
+            g["evaluation_seconds"] += median(evaluation)
+            g["seconds"] = (g["seconds"] or 0.0) + median(evaluation)
+            continue
+        trained.add(model)
         like = _like_seconds(s, cost)
         if like is not None:
             g["seconds"] = (g["seconds"] or 0.0) + like[0]

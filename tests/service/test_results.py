@@ -132,6 +132,37 @@ def _timed_rows(body: dict, seconds: float, version: int | None = None, **over) 
     return "".join(json.dumps(line) + "\n" for line in lines)
 
 
+def test_plan_charges_a_model_that_several_runs_evaluate_once(tmp_path):
+    """An evaluation-only axis (here ``timesteps``): each seed's model trains once, and its
+    other runs cost what the rows' runs that reused a model took."""
+    body = {"name": "steps", "base": {**TINY, "method": "c3dm"},
+            "grid": {"timesteps": [2, 4, 8]}, "seeds": [0, 1]}
+    rows = tmp_path / "rows.jsonl"
+    trained = json.loads(_timed_rows({**body, "grid": {"timesteps": [2]}}, 600.0,
+                                     seed=5).splitlines()[0])
+    reused = json.loads(_timed_rows({**body, "grid": {"timesteps": [4]}}, 20.0,
+                                    seed=5).splitlines()[0])
+    reused["metrics"]["model_reused"] = True
+    rows.write_text("".join(json.dumps(r) + "\n" for r in (trained, reused)))
+    sweep = tmp_path / "sweep.json"
+    sweep.write_text(json.dumps(body))
+    plan = json.loads(_cli("sweep", "plan", sweep, "--rows", rows, "--json").stdout)
+    assert plan["to_run"] == 6
+    by = {g["settings"]["timesteps"]: g for g in plan["groups"]}
+    assert by[2]["evaluations"] == 0 and by[2]["seconds"] == pytest.approx(2 * 600.0)
+    assert by[4]["evaluations"] == by[8]["evaluations"] == 2
+    assert by[8]["seconds"] == pytest.approx(2 * 20.0)
+    assert plan["estimate_cpu_hours"] == round((2 * 600 + 4 * 20) / 3600, 2)
+    text = _cli("sweep", "plan", sweep, "--rows", rows).stdout.decode()
+    assert "timesteps=2  (seeds 0, 1; like runs 10 min each, 1 rows)" in text
+    assert "timesteps=8  (seeds 0, 1; 2 evaluate a model trained here, 20 s each)" in text
+
+    # without rows of a reused model, every run costs a like run (a training)
+    rows.write_text(json.dumps(trained) + "\n")
+    plan = json.loads(_cli("sweep", "plan", sweep, "--rows", rows, "--json").stdout)
+    assert plan["estimate_cpu_hours"] == round(6 * 600 / 3600, 2)
+
+
 def test_plan_says_what_the_rows_hold_and_writes_the_rest(tmp_path):
     body = {"name": "plan", "base": TINY, "grid": {"method": ["c3dm", "conv-mlp"]},
             "seeds": [0, 1], "report": {"rows": ["method"]}, "priority": 3}
