@@ -1,4 +1,5 @@
-"""Commands: ``c3dm sim check``, ``c3dm demos``, ``c3dm bench sim``, ``c3dm bench sim-gap``.
+"""Commands: ``c3dm sim check``, ``c3dm sim tolerance``, ``c3dm demos``, ``c3dm bench sim``,
+``c3dm bench sim-gap``.
 
 Simulators load inside the handlers, so ``c3dm --help`` stays fast. Bad values raise
 ``c3dm.errors.UsageError`` (one line, exit 2) naming the valid ones.
@@ -164,6 +165,50 @@ def cmd_check(args) -> int:
     return 0
 
 
+def _offsets_mm(text: str) -> list[float]:
+    """``--offsets-mm 3,4,5`` -> [0.003, 0.004, 0.005] (metres; magnitudes > 0, at most 20)."""
+    try:
+        mm = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        mm = []
+    if not mm or len(mm) > 20 or not all(0 < v <= 100 for v in mm):
+        raise _usage(f"invalid --offsets-mm {text!r}; valid: 1 to 20 comma-separated "
+                     "millimetres in (0, 100], e.g. 3,4,5")
+    return sorted({v / 1000 for v in mm})
+
+
+def cmd_tolerance(args) -> int:
+    from c3dm.sim.check import GRIPPER_AXES, offset_check
+
+    opts = _env_options(args)
+    opts.pop("image_size")  # no images are rendered
+    episodes, seed = _int(args.episodes, "episode count", 1), _int(args.seed, "seed", 0)
+    if args.stage not in ("pick", "place"):
+        raise _usage(f"invalid --stage {args.stage!r}; valid stages: pick, place")
+    if args.axis not in (*GRIPPER_AXES, "up"):
+        raise _usage(f"invalid --axis {args.axis!r}; valid axes: {', '.join(GRIPPER_AXES)}, up")
+    mags = _offsets_mm(args.offsets_mm)
+    offsets = [-d for d in reversed(mags)] + mags  # both signs
+    bar = _progress(episodes * len(offsets), f"{args.task}/{args.backend}")
+    res = offset_check(args.task, args.backend, range(seed, seed + episodes), args.stage,
+                       args.axis, offsets, progress=lambda r: bar.update(), **opts)
+    bar.close()
+
+    def lines(r):
+        n = len(r["seeds"])
+        form = f" ({r['options']['form']})" if r["options"].get("form") else ""
+        seeds = f"seed {seed}" if n == 1 else f"seeds {seed}-{seed + n - 1}"
+        yield f"{r['task']}{form} on {r['backend']}, {r['stage']} moved along {r['axis']}, {seeds}:"
+        for d, k in r["passes"].items():
+            yield f"  {1000 * float(d):+6.1f} mm: {k} / {n} succeed"
+        fails = "none failed" if r["fails_m"] is None else \
+            f"fails from {1000 * r['fails_m']:.1f} mm"
+        yield f"tolerance {1000 * r['tolerance_m']:.1f} mm (every seed, both signs); {fails}"
+
+    _print(res, args.json, lines)
+    return 0
+
+
 def cmd_demos(args) -> int:
     opts = _env_options(args)
     n, seed = _int(args.n, "demonstration count", 1), _int(args.seed, "seed", 0)
@@ -297,7 +342,7 @@ def cmd_gap(args) -> int:
 def register(commands, bench) -> None:
     sim = commands.add_parser(
         "sim",
-        help="simulated tasks: check the oracle",
+        help="simulated tasks: check the oracle, measure a task's tolerance",
         description="Simulated tasks on pybullet and MuJoCo.",
     )
     sim_cmds = sim.add_subparsers(dest="sim", metavar="SUBCOMMAND")
@@ -312,6 +357,23 @@ def register(commands, bench) -> None:
     _add_common(check)
     check.add_argument("--episodes", default="50", metavar="N", help="episodes (default 50)")
     check.set_defaults(handler=cmd_check)
+    tol = sim_cmds.add_parser(
+        "tolerance",
+        help="a task's positional tolerance, measured with the oracle",
+        description="Move the oracle's pick or place by each offset (both signs) along one "
+        "axis of the gripper's frame at that pose (x: the pads' width, y: the closing axis, "
+        "z: the approach axis) or the world's vertical (up), on seeds S..S+N-1; print how "
+        "many succeed at each, the largest offset up to which every seed succeeds at both "
+        "signs, and the smallest that fails (docs/tasks.md's measured tolerances: "
+        "--distractors none --episodes 3 --seed 1).",
+    )
+    _add_common(tol)
+    tol.add_argument("--stage", required=True, metavar="STAGE", help="pick or place")
+    tol.add_argument("--axis", required=True, metavar="AXIS", help="x, y, z or up")
+    tol.add_argument("--offsets-mm", required=True, metavar="MM,...",
+                     help="offset magnitudes in millimetres, each tried at + and -, e.g. 3,4,5")
+    tol.add_argument("--episodes", default="3", metavar="N", help="seeds per offset (default 3)")
+    tol.set_defaults(handler=cmd_tolerance)
 
     demos = commands.add_parser(
         "demos",

@@ -52,6 +52,12 @@ def _run(*args):
             "--distractors applies only to place-red-in-green, kitting-part, hang-cup",
         ),
         (["bench", "sim", "--task", "hang-mug"], "hang-cup, two-part-assembly"),
+        (["sim", "tolerance", "--task", "hang-cup", "--stage", "lift", "--axis", "y",
+          "--offsets-mm", "4"], "valid stages: pick, place"),
+        (["sim", "tolerance", "--task", "hang-cup", "--stage", "pick", "--axis", "w",
+          "--offsets-mm", "4"], "valid axes: x, y, z, up"),
+        (["sim", "tolerance", "--task", "hang-cup", "--stage", "pick", "--axis", "y",
+          "--offsets-mm", "4,-1"], "invalid --offsets-mm '4,-1'"),
         (["bench", "sim-gap", "--tasks", "kitting-part,synthetic"], "valid tasks: place-red"),
         (["bench", "sim-gap", "--noise", "none"], "valid depth noise models: camera"),
         (["bench", "sim-gap", "--episodes", "0"], "valid episode counts: integers >= 1"),
@@ -138,3 +144,16 @@ def test_mujoco_renders_without_mujoco_gl_in_the_environment():
                          env=env, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split() == ["(256,", "256,", "3)", "1"]
+
+
+def test_tolerance_measures_the_paper_assembly_with_the_oracle():
+    """``docs/tasks.md``'s measured tolerance, one seed: two-part-assembly's paper form holds
+    the place 4 mm off along the closing axis at both signs, not +8 mm."""
+    r = _run("sim", "tolerance", "--task", "two-part-assembly", "--form", "paper",
+             "--distractors", "none", "--stage", "place", "--axis", "y", "--offsets-mm", "8,4",
+             "--episodes", "1", "--seed", "7", "--json")
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert res["passes"] == {"-0.0080": 1, "-0.0040": 1, "+0.0040": 1, "+0.0080": 0}
+    assert res["tolerance_m"] == pytest.approx(0.004) and res["fails_m"] == pytest.approx(0.008)
+    assert res["options"]["form"] == "paper" and res["seeds"] == [7]
