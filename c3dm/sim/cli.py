@@ -196,7 +196,7 @@ def cmd_tolerance(args) -> int:
 
     def lines(r):
         n = len(r["seeds"])
-        form = f" ({r['options']['form']})" if r["options"].get("form") else ""
+        form = f" ({r['options'].get('form', 'strict')})" if r["task"] in FORM_TASKS else ""
         seeds = f"seed {seed}" if n == 1 else f"seeds {seed}-{seed + n - 1}"
         yield f"{r['task']}{form} on {r['backend']}, {r['stage']} moved along {r['axis']}, {seeds}:"
         for d, k in r["passes"].items():
