@@ -95,6 +95,29 @@ def test_the_budget_sweep_plans_every_next_candidate_the_rule_names():
         assert nxt is None or nxt == min(round(1.5 * chosen), 3000) and chosen < 3000
 
 
+def test_the_precision_write_up_shows_todays_budget_choices_and_report():
+    """RUN.md's "Where it stands" table is ``choose.py``'s output on the budget rows as they
+    are, and ``report.md`` / ``report.csv`` are ``c3dm report`` of the test rows as they are
+    (the command of RUN.md section 5): appending rows without regenerating them fails here."""
+    folder = RESULTS / "2026-12-18-precision"
+    text = (folder / "RUN.md").read_text()
+    shown = text.split("<!-- choose.py rows-budgets.jsonl -->\n")[1].split("<!-- end")[0]
+    assert shown == tool(RESULTS / "2026-12-16-budgets" / "choose.py",
+                         str(folder / "rows-budgets.jsonl"))
+
+
+def test_the_precision_report_is_its_rows_report(tmp_path):
+    folder = RESULTS / "2026-12-18-precision"
+    rows = ["rows.jsonl", "rows-strict.jsonl", "rows-strict-rest.jsonl", "rows-baselines.jsonl"]
+    proc = subprocess.run([sys.executable, "-m", "c3dm_cli", "report", *rows, "--sweep",
+                           "sweep.json", "--out", str(tmp_path)], cwd=folder,
+                          capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 0, proc.stderr
+    for name in ("report.md", "report.csv"):
+        assert (tmp_path / name).read_text() == (folder / name).read_text(), name
+
+
 def test_a_headline_cell_is_what_its_rows_give():
     folder = RESULTS / "2026-12-18-precision"
     table = tool(RESULTS / "cells.py", str(folder / "rows.jsonl"), "--by",
