@@ -106,6 +106,16 @@ def test_the_precision_write_up_shows_todays_budget_choices_and_report():
                          str(folder / "rows-budgets.jsonl"))
 
 
+def test_choose_writes_its_table_between_the_markers(tmp_path):
+    rows = str(RESULTS / "2026-12-18-precision" / "rows-budgets.jsonl")
+    doc = tmp_path / "RUN.md"
+    doc.write_text("before\n<!-- choose.py rows -->\nold table\n<!-- end choose.py -->\nafter\n")
+    tool(RESULTS / "2026-12-16-budgets" / "choose.py", rows, "--into", str(doc))
+    table = tool(RESULTS / "2026-12-16-budgets" / "choose.py", rows)
+    assert doc.read_text() == \
+        f"before\n<!-- choose.py rows -->\n{table}<!-- end choose.py -->\nafter\n"
+
+
 def test_the_precision_report_is_its_rows_report(tmp_path):
     folder = RESULTS / "2026-12-18-precision"
     rows = ["rows.jsonl", "rows-strict.jsonl", "rows-strict-rest.jsonl", "rows-baselines.jsonl"]

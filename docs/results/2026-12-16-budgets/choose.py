@@ -17,6 +17,7 @@ before 2026-12-24 chose among the candidates they were given; for them the colum
 the rule would add.
 
     .venv/bin/python docs/results/2026-12-16-budgets/choose.py [rows.jsonl ...]   # a markdown table
+    ... choose.py ROWS --into RUN.md   # the table replaces RUN.md's, between its markers
 
 Without arguments it reads this folder's rows; ``docs/results/2026-12-18-budgets-baselines``
 uses it on its own rows. A candidate short of seeds (still running) is shown but not chosen
@@ -36,8 +37,12 @@ from reports.rows import flat_items
 _ap = argparse.ArgumentParser(description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
 _ap.add_argument("rows", nargs="*", type=Path, help="result-row files (default: this folder's)")
+_ap.add_argument("--into", type=Path, metavar="FILE.md",
+                 help="write the table into FILE.md between its lines '<!-- choose.py ... -->' "
+                      "and '<!-- end choose.py -->' instead of printing it")
 MAX_EPOCHS = 3000  # the longest budget the rule adds
-paths = _ap.parse_args().rows or [Path(__file__).with_name("rows.jsonl")]
+args = _ap.parse_args()
+paths = args.rows or [Path(__file__).with_name("rows.jsonl")]
 rows = [row for path in paths for row in map(json.loads, path.read_text().splitlines())
         if row.get("kind") == "run"]
 
@@ -76,9 +81,8 @@ for row in rows:
         row["metrics"]["success_rate"]
 
 budgets = sorted({e for by in cells.values() for e in by})
-print("| method | version | task | " + " | ".join(f"{e} epochs" for e in budgets)
-      + " | chosen | next candidate |")
-print("|---|---|---|" + "---|" * (len(budgets) + 2))
+table = ["| method | version | task | " + " | ".join(f"{e} epochs" for e in budgets)
+         + " | chosen | next candidate |", "|---|---|---|" + "---|" * (len(budgets) + 2)]
 for (method, version, task), by in sorted(cells.items()):
     med = {e: statistics.mean(v.values()) for e, v in by.items()}
     # the choice is among the candidates with every seed: one short of seeds is shown, not
@@ -101,5 +105,16 @@ for (method, version, task), by in sorted(cells.items()):
         seeds = " / ".join(f"{100 * by[e][s]:.0f}" for s in sorted(by.get(e, {})))
         row_cells.append(f"{100 * med[e]:.1f} ({seeds})" if e in by else "-")
     mark = f" (incomplete: {', '.join(map(str, missing))})" if missing else ""
-    print(f"| {method} | {version} | {task} | " + " | ".join(row_cells)
-          + f" | **{chosen}**{mark} | {following or 'final'} |")
+    table.append(f"| {method} | {version} | {task} | " + " | ".join(row_cells)
+                 + f" | **{chosen}**{mark} | {following or 'final'} |")
+
+if args.into is None:
+    print("\n".join(table))
+else:
+    text = args.into.read_text()
+    start, end = text.find("\n<!-- choose.py"), text.find("<!-- end choose.py -->")
+    if start < 0 or end < start:
+        _ap.error(f"{args.into}: no '<!-- choose.py ... -->' ... '<!-- end choose.py -->' lines")
+    start = text.index("\n", start + 1) + 1
+    args.into.write_text(text[:start] + "\n".join(table) + "\n" + text[end:])
+    print(f"{args.into}: the table of {len(table) - 2} cells written")
