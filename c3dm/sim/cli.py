@@ -182,6 +182,9 @@ def cmd_tolerance(args) -> int:
 
     opts = _env_options(args)
     opts.pop("image_size")  # no images are rendered
+    picks = [t for t in TASK_NAMES if task_info(t).tolerance() is not None]
+    if args.task not in picks:  # sweeping-piles pushes: no pick or place to move
+        raise _usage(f"c3dm sim tolerance applies to the pick-and-place tasks: {', '.join(picks)}")
     episodes, seed = _int(args.episodes, "episode count", 1), _int(args.seed, "seed", 0)
     if args.stage not in ("pick", "place"):
         raise _usage(f"invalid --stage {args.stage!r}; valid stages: pick, place")

@@ -52,6 +52,8 @@ def _run(*args):
             "--distractors applies only to place-red-in-green, kitting-part, hang-cup",
         ),
         (["bench", "sim", "--task", "hang-mug"], "hang-cup, two-part-assembly"),
+        (["sim", "tolerance", "--task", "sweeping-piles", "--stage", "pick", "--axis", "y",
+          "--offsets-mm", "4"], "applies to the pick-and-place tasks: place-red-in-green, "),
         (["sim", "tolerance", "--task", "hang-cup", "--stage", "lift", "--axis", "y",
           "--offsets-mm", "4"], "valid stages: pick, place"),
         (["sim", "tolerance", "--task", "hang-cup", "--stage", "pick", "--axis", "w",
