@@ -116,7 +116,8 @@ def register(commands, bench) -> None:
                        "already hold, and what the rest would cost (no coordinator)",
                        description=PLAN_HELP,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    q.add_argument("file", help="a SweepSpec JSON file ('-' reads standard input)")
+    q.add_argument("file", nargs="+", help="a SweepSpec JSON file ('-' reads standard "
+                   "input); several: one summary line each and their total")
     q.add_argument("--rows", action="append", metavar="DIR",
                    help="a folder of row files (*.jsonl, searched recursively), or one file; "
                         "repeatable (default: docs/results)")
@@ -435,6 +436,7 @@ trained here"). A group whose settings the rows hold under another key says at w
 or task version (an earlier code computed them).
 
   c3dm sweep plan sweeps/precision-study.json
+  c3dm sweep plan sweeps/*-study.json sweeps/budgets-*.json      # a line each, and the total
   c3dm sweep plan sweeps/precision-study.json --missing rest.json && c3dm sweep submit rest.json
   c3dm sweep plan sweeps/budgets-precision.json --where method=ngdf --missing ngdf.json \
       --priority 15
@@ -503,12 +505,44 @@ def _duration(seconds: float) -> str:
     return f"{seconds / 60:.0f} min" if seconds >= 90 else f"{seconds:.0f} s"
 
 
+def _plan_files(args, rows: list, where: dict) -> int:
+    """Several sweep files: a summary line each (a file none of whose runs has a ``--where``
+    setting counts none) and the total."""
+    from c3dm.errors import read_json_arg
+
+    if args.missing or args.priority is not None:
+        raise UsageError("--missing and --priority take one sweep file")
+    keys = ("runs", "held", "to_run", "estimate_cpu_hours", "runs_without_estimate")
+    out = []
+    for name in args.file:
+        try:
+            plan = sweep_plan(read_json_arg(name), rows, where)
+        except UsageError as exc:
+            if not str(exc).startswith("--where"):
+                raise UsageError(f"{name}: {exc}") from None
+            plan = dict.fromkeys(keys, 0)
+        out.append({"file": name, **{k: plan[k] for k in keys}})
+    total = {k: round(sum(f[k] for f in out), 2) for k in keys}
+    if args.json:
+        print(json.dumps({"files": out, "total": total}))
+        return 0
+    for f in [*out, {"file": "total", **total}]:
+        note = f"; {f['runs_without_estimate']} without an estimate" \
+            if f["runs_without_estimate"] else ""
+        print(f"{f['file']}: {f['runs']} runs, {f['held']} in the rows, {f['to_run']} to run, "
+              f"about {f['estimate_cpu_hours']} CPU-hours by like runs{note}")
+    return 0
+
+
 def cmd_plan(args) -> int:
     from c3dm.errors import read_json_arg
 
-    body = read_json_arg(args.file)
     sources = args.rows or ["docs/results"]
     where = _where(args.where)
+    if len(args.file) > 1:
+        return _plan_files(args, _row_results(sources), where)
+    args.file = args.file[0]
+    body = read_json_arg(args.file)
     if args.priority is not None and not -100 <= args.priority <= 100:
         raise UsageError(f"--priority is -100 to 100, got {args.priority}")
     plan = sweep_plan(body, _row_results(sources), where)

@@ -157,6 +157,19 @@ def test_plan_charges_a_model_that_several_runs_evaluate_once(tmp_path):
     assert "timesteps=2  (seeds 0, 1; like runs 10 min each, 1 rows)" in text
     assert "timesteps=8  (seeds 0, 1; 2 evaluate a model trained here, 20 s each)" in text
 
+    # several files: a line each and the total (one plain C3DM run more in the second)
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({"name": "one", "base": {**TINY, "method": "c3dm"}}))
+    both = json.loads(_cli("sweep", "plan", sweep, other, "--rows", rows, "--json").stdout)
+    assert [f["to_run"] for f in both["files"]] == [6, 1] and both["total"]["to_run"] == 7
+    assert both["total"]["estimate_cpu_hours"] == round(
+        plan["estimate_cpu_hours"] + both["files"][1]["estimate_cpu_hours"], 2)
+    text = _cli("sweep", "plan", sweep, other, "--rows", rows).stdout.decode()
+    assert text.splitlines()[-1].startswith("total: 7 runs, 0 in the rows, 7 to run, about ")
+    refused = _cli("sweep", "plan", sweep, other, "--missing", tmp_path / "m.json",
+                   check=False)
+    assert refused.returncode == 2 and b"take one sweep file" in refused.stderr
+
     # without rows of a reused model, every run costs a like run (a training)
     rows.write_text(json.dumps(trained) + "\n")
     plan = json.loads(_cli("sweep", "plan", sweep, "--rows", rows, "--json").stdout)
