@@ -497,8 +497,12 @@ def sweep_plan(body, rows: list, where: dict | None = None) -> dict:
     try:
         return plan(runs, list(dict.fromkeys(named)), rows, where)
     except KeyError as exc:
-        raise UsageError(f"--where {exc.args[0]}: no run of the sweep has that setting") \
+        raise NoSuchSetting(f"--where {exc.args[0]}: no run of the sweep has that setting") \
             from None
+
+
+class NoSuchSetting(UsageError):
+    """A ``--where`` setting that no run of the sweep has."""
 
 
 def _duration(seconds: float) -> str:
@@ -517,10 +521,10 @@ def _plan_files(args, rows: list, where: dict) -> int:
     for name in args.file:
         try:
             plan = sweep_plan(read_json_arg(name), rows, where)
-        except UsageError as exc:
-            if not str(exc).startswith("--where"):
-                raise UsageError(f"{name}: {exc}") from None
+        except NoSuchSetting:
             plan = dict.fromkeys(keys, 0)
+        except UsageError as exc:
+            raise UsageError(f"{name}: {exc}") from None
         out.append({"file": name, **{k: plan[k] for k in keys}})
     total = {k: round(sum(f[k] for f in out), 2) for k in keys}
     if args.json:
@@ -568,7 +572,7 @@ def cmd_plan(args) -> int:
         seeds = ", ".join(str(s) for s in g["seeds"])
         like = "no like runs in the rows"
         if g["like_rows"]:
-            each = (g["seconds"] - g["evaluation_seconds"]) / (g["runs"] - g["evaluations"])
+            each = g["training_seconds"] / (g["runs"] - g["evaluations"])
             like = (f"like runs {_duration(each)} each, "
                     f"{g['like_rows']} rows" + (f" at {g['scaled_from_epochs']} epochs, scaled"
                                                 if g["scaled_from_epochs"] else ""))

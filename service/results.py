@@ -187,9 +187,10 @@ def plan(runs: list[tuple[str, dict]], axes_named: list[str], rows: list[RunResu
     key, at which versions (``held_as``). A run whose model another run to do trains first
     (an evaluation-only axis: timesteps, eval backend, depth noise) costs an evaluation: the
     median wall time of the rows' runs that reused a model, of its :data:`EVAL_LIKE`
-    settings (``evaluations``: how many of the group's runs; without such rows it costs a
-    like run). A model that only a held row trained counts as not trained: the rows travel
-    without the stage cache."""
+    settings (``evaluations``: how many of the group's runs, ``evaluation_seconds`` their
+    cost; without such rows it costs a like run, counted in ``training_seconds``). A model
+    that only a held row trained counts as not trained: the rows travel without the stage
+    cache."""
     from statistics import median
 
     from c3dm.methods import methods
@@ -230,7 +231,7 @@ def plan(runs: list[tuple[str, dict]], axes_named: list[str], rows: list[RunResu
         g = groups.setdefault(dumps(settings), {
             "settings": settings, "seeds": [], "runs": 0, "seconds": None, "like_rows": 0,
             "scaled_from_epochs": None, "held_as": [], "evaluations": 0,
-            "evaluation_seconds": 0.0})
+            "evaluation_seconds": 0.0, "training_seconds": 0.0})
         g["runs"] += 1
         g["seeds"].append(s.get("seed"))
         was = older.get((cell_spec(s), s.get("seed")))
@@ -247,6 +248,7 @@ def plan(runs: list[tuple[str, dict]], axes_named: list[str], rows: list[RunResu
         like = _like_seconds(s, cost)
         if like is not None:
             g["seconds"] = (g["seconds"] or 0.0) + like[0]
+            g["training_seconds"] += like[0]
             g["like_rows"], g["scaled_from_epochs"] = like[1], like[2]
     out = list(groups.values())
     return {"runs": len(runs), "held": len(runs) - len(missing), "to_run": len(missing),

@@ -7,7 +7,6 @@ and a RUN.md's headline cell is what ``cells.py`` computes from the rows beside 
 import json
 import math
 import os
-import re
 import subprocess
 import sys
 from pathlib import Path
@@ -37,17 +36,13 @@ def test_every_tool_answers_help(script):
 
 
 def budget_choices(*rows: Path) -> dict[tuple[str, str], tuple[int, int | None]]:
-    """``choose.py``'s table as {(method, task): (chosen epochs, next candidate or None)}, for
-    the plain candidates (a candidate named by a setting, e.g. ``ibc, policy.bounds=...``, is
-    left out)."""
-    out = {}
-    for line in tool(RESULTS / "2026-12-16-budgets" / "choose.py", *map(str, rows)).splitlines():
-        cells = [c.strip() for c in line.strip("|").split("|")]
-        if len(cells) > 4 and (m := re.fullmatch(r"\*\*(\d+)\*\*.*", cells[-2])) \
-                and "," not in cells[0]:
-            out[cells[0], cells[2]] = int(m.group(1)), \
-                None if cells[-1] == "final" else int(cells[-1])
-    return out
+    """``choose.py --json``'s cells as {(method, task): (chosen epochs, next candidate or
+    None)}, for the plain candidates (one named by a setting, e.g. IBC's bounds, is left
+    out)."""
+    cells = map(json.loads, tool(RESULTS / "2026-12-16-budgets" / "choose.py", "--json",
+                                 *map(str, rows)).splitlines())
+    return {(c["method"], c["task"]): (c["chosen"], c["next"]) for c in cells
+            if not c["settings"]}
 
 
 def chosen_budgets(*rows: Path) -> dict[tuple[str, str], int]:

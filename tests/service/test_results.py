@@ -150,6 +150,8 @@ def test_plan_charges_a_model_that_several_runs_evaluate_once(tmp_path):
     assert plan["to_run"] == 6
     by = {g["settings"]["timesteps"]: g for g in plan["groups"]}
     assert by[2]["evaluations"] == 0 and by[2]["seconds"] == pytest.approx(2 * 600.0)
+    assert by[2]["training_seconds"] == by[2]["seconds"] and by[8]["training_seconds"] == 0
+    assert by[8]["evaluation_seconds"] == pytest.approx(2 * 20.0)
     assert by[4]["evaluations"] == by[8]["evaluations"] == 2
     assert by[8]["seconds"] == pytest.approx(2 * 20.0)
     assert plan["estimate_cpu_hours"] == round((2 * 600 + 4 * 20) / 3600, 2)

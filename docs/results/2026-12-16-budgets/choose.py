@@ -18,6 +18,7 @@ the rule would add.
 
     .venv/bin/python docs/results/2026-12-16-budgets/choose.py [rows.jsonl ...]   # a markdown table
     ... choose.py ROWS --into RUN.md   # the table replaces RUN.md's, between its markers
+    ... choose.py ROWS --json          # the same cells as JSON lines, for tools and tests
 
 Without arguments it reads this folder's rows; ``docs/results/2026-12-18-budgets-baselines``
 uses it on its own rows. A candidate short of seeds (still running) is shown but not chosen
@@ -40,6 +41,10 @@ _ap.add_argument("rows", nargs="*", type=Path, help="result-row files (default: 
 _ap.add_argument("--into", type=Path, metavar="FILE.md",
                  help="write the table into FILE.md between its lines '<!-- choose.py ... -->' "
                       "and '<!-- end choose.py -->' instead of printing it")
+_ap.add_argument("--json", action="store_true",
+                 help="print a JSON object a cell a line instead of the table: method, settings "
+                      "(those naming the candidate), version, task, success by epochs "
+                      "(mean and per seed), chosen, incomplete, next (null: final)")
 MAX_EPOCHS = 3000  # the longest budget the rule adds
 args = _ap.parse_args()
 paths = args.rows or [Path(__file__).with_name("rows.jsonl")]
@@ -72,18 +77,24 @@ for row in rows:
 varying = {g: sorted(k for k in set().union(*flats) if len({f.get(k) for f in flats}) > 1)
            for g, flats in seen.items()}
 
-cells = defaultdict(dict)  # (name, version, task) -> epochs -> {seed: success}
+cells = defaultdict(dict)  # (name, version, task, named-by) -> epochs -> {seed: success}
 for row in rows:
     name, version, task = g = group(row)
     flat = settings(row["spec"])
-    name += "".join(f", {k}={flat.get(k, 'null')}" for k in varying[g])
-    cells[name, version, task].setdefault(row["spec"]["epochs"], {})[row["spec"]["seed"]] = \
-        row["metrics"]["success_rate"]
+    named = tuple((k, flat.get(k, "null")) for k in varying[g])
+    cells[name, version, task, named].setdefault(row["spec"]["epochs"], {})[
+        row["spec"]["seed"]] = row["metrics"]["success_rate"]
 
 budgets = sorted({e for by in cells.values() for e in by})
 table = ["| method | version | task | " + " | ".join(f"{e} epochs" for e in budgets)
          + " | chosen | next candidate |", "|---|---|---|" + "---|" * (len(budgets) + 2)]
-for (method, version, task), by in sorted(cells.items()):
+def label(cell):
+    """A candidate's name in the table: the method, then the settings that name it."""
+    return cell[0] + "".join(f", {k}={v}" for k, v in cell[3])
+
+
+for (method, version, task, named), by in sorted(cells.items(),
+                                                 key=lambda c: (label(c[0]), *c[0][1:3])):
     med = {e: statistics.mean(v.values()) for e, v in by.items()}
     # the choice is among the candidates with every seed: one short of seeds is shown, not
     # chosen (one seed's 98 % is no mean over three), and flagged where it could still change
@@ -100,15 +111,26 @@ for (method, version, task), by in sorted(cells.items()):
     grow = chosen == max(complete) and best < 1 and chosen < MAX_EPOCHS
     following = min(round(1.5 * chosen), MAX_EPOCHS) if grow else None
 
+    if args.json:
+        print(json.dumps({
+            "method": method, "settings": {k: json.loads(v) for k, v in named},
+            "version": version, "task": task, "chosen": chosen, "incomplete": missing,
+            "next": following,
+            "epochs": {str(e): {"mean": med[e], "seeds": {str(s): v for s, v in by[e].items()}}
+                       for e in sorted(by)}}))
+        continue
     row_cells = []
     for e in budgets:
         seeds = " / ".join(f"{100 * by[e][s]:.0f}" for s in sorted(by.get(e, {})))
         row_cells.append(f"{100 * med[e]:.1f} ({seeds})" if e in by else "-")
     mark = f" (incomplete: {', '.join(map(str, missing))})" if missing else ""
-    table.append(f"| {method} | {version} | {task} | " + " | ".join(row_cells)
+    table.append(f"| {label((method, version, task, named))} | {version} | {task} | "
+                 + " | ".join(row_cells)
                  + f" | **{chosen}**{mark} | {following or 'final'} |")
 
-if args.into is None:
+if args.json:
+    pass
+elif args.into is None:
     print("\n".join(table))
 else:
     text = args.into.read_text()
