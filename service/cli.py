@@ -574,8 +574,11 @@ def cmd_plan(args) -> int:
         if g["like_rows"]:
             each = g["training_seconds"] / (g["runs"] - g["evaluations"])
             like = (f"like runs {_duration(each)} each, "
-                    f"{g['like_rows']} rows" + (f" at {g['scaled_from_epochs']} epochs, scaled"
-                                                if g["scaled_from_epochs"] else ""))
+                    f"{g['like_rows']} rows" + (" at " + " ".join(
+                        f"{k}={v}" for k, v in g["scaled_from"].items()) + ", scaled"
+                        if g["scaled_from"] else "")
+                    + (f" and x {g['task_factor']:.2g} for the task, by other methods' runs on both"
+                       if g["task_factor"] else ""))
         if g["evaluations"]:
             like = ("" if g["evaluations"] == g["runs"] else like + "; ") + \
                 (f"{g['evaluations']} evaluate a model trained here, "

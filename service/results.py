@@ -143,21 +143,58 @@ LIKE = ("method", "constrain", "task", "observation", "demos", "epochs")  # a ru
 EVAL_LIKE = ("method", "constrain", "task", "observation", "eval_backend")  # an evaluation's
 
 
-def _like_seconds(spec: dict, cost: dict) -> tuple[float, int, int | None] | None:
-    """``(seconds, rows, scaled_from)`` for a run like ``spec``: the median wall time of the
-    rows' runs with its :data:`LIKE` settings; failing that, of those that differ only in
-    epochs, scaled by epochs from the nearest (``scaled_from`` its epochs); or None."""
+def _steps(settings: dict, batch: int) -> int:
+    """Training steps of a run with these :data:`LIKE` settings (``demos`` / ``batch`` a
+    step each epoch, rounded up)."""
+    return settings["epochs"] * -(-(settings.get("demos") or 1) // max(batch, 1))
+
+
+def _like_seconds(spec: dict, cost: dict) -> tuple[float, int, dict, float | None] | None:
+    """``(seconds, rows, scaled_from, task_factor)`` for a run like ``spec``: the median wall
+    time of the rows' runs of its method (and constraint) nearest to it, scaled by training
+    steps (``scaled_from``: their :data:`LIKE` settings that differ, ``{}`` for the same):
+    the same settings; failing that, the fewest of task, observation and demos differing,
+    then the nearest steps, then the nearest demos. Runs of another task or observation are
+    scaled once more by ``task_factor``: how much slower a step is there for the other
+    methods the rows have on both (the median of their ratios; an episode's length differs
+    by task, 20x between sweeping-piles and place-red-in-green). None where the rows have no
+    run of the method, or no other method on both tasks. Steps assume ``spec``'s batch."""
+    import math
     from statistics import median
 
-    like = tuple(spec.get(k) for k in LIKE)
-    if like in cost:
-        return median(cost[like]), len(cost[like]), None
-    i = LIKE.index("epochs")
-    near = [k for k in cost if k[:i] + k[i + 1:] == like[:i] + like[i + 1:] and k[i]]
-    if not near or not spec.get("epochs"):
+    like = dict(zip(LIKE, (spec.get(k) for k in LIKE), strict=True))
+    if not like.get("epochs"):
         return None
-    k = min(near, key=lambda k: abs(k[i] - spec["epochs"]))
-    return median(cost[k]) * spec["epochs"] / k[i], len(cost[k]), k[i]
+    batch = spec.get("batch_size") or 32
+    runs = {k: dict(zip(LIKE, k, strict=True)) for k in cost if k[LIKE.index("epochs")]}
+    near = [r for r in runs.values() if (r["method"], r["constrain"]) ==
+            (like["method"], like["constrain"])]
+    if not near:
+        return None
+    want = _steps(like, batch)
+
+    def distance(other: dict) -> tuple:
+        return (sum(other[k] != like[k] for k in ("task", "observation", "demos")),
+                abs(math.log(_steps(other, batch) / want)),
+                abs(math.log((other["demos"] or 1) / (like["demos"] or 1))),
+                repr(sorted(other.items())))
+
+    best = min(near, key=distance)
+    seconds = cost[tuple(best.values())]
+    factor = None
+    if (best["task"], best["observation"]) != (like["task"], like["observation"]):
+        pace: dict[tuple, dict[tuple, list[float]]] = {}  # method -> (task, obs) -> s a step
+        for k, r in runs.items():
+            pace.setdefault((r["method"], r["constrain"]), {}).setdefault(
+                (r["task"], r["observation"]), []).append(median(cost[k]) / _steps(r, batch))
+        there, here = (best["task"], best["observation"]), (like["task"], like["observation"])
+        ratios = [median(p[here]) / median(p[there]) for m, p in pace.items()
+                  if here in p and there in p and m != (like["method"], like["constrain"])]
+        if not ratios:
+            return None
+        factor = median(ratios)
+    return (median(seconds) * want / _steps(best, batch) * (factor or 1.0), len(seconds),
+            {k: v for k, v in best.items() if v != like[k]}, factor)
 
 
 def _versions(result: RunResult) -> str:
@@ -230,7 +267,7 @@ def plan(runs: list[tuple[str, dict]], axes_named: list[str], rows: list[RunResu
         settings = {a: flats[key][a] for a in axes if flats[key].get(a) is not None}
         g = groups.setdefault(dumps(settings), {
             "settings": settings, "seeds": [], "runs": 0, "seconds": None, "like_rows": 0,
-            "scaled_from_epochs": None, "held_as": [], "evaluations": 0,
+            "scaled_from": None, "task_factor": None, "held_as": [], "evaluations": 0,
             "evaluation_seconds": 0.0, "training_seconds": 0.0})
         g["runs"] += 1
         g["seeds"].append(s.get("seed"))
@@ -249,7 +286,7 @@ def plan(runs: list[tuple[str, dict]], axes_named: list[str], rows: list[RunResu
         if like is not None:
             g["seconds"] = (g["seconds"] or 0.0) + like[0]
             g["training_seconds"] += like[0]
-            g["like_rows"], g["scaled_from_epochs"] = like[1], like[2]
+            g["like_rows"], g["scaled_from"], g["task_factor"] = like[1:]
     out = list(groups.values())
     return {"runs": len(runs), "held": len(runs) - len(missing), "to_run": len(missing),
             "groups": out,

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import socket
 import sqlite3
@@ -196,7 +197,7 @@ def test_plan_says_what_the_rows_hold_and_writes_the_rest(tmp_path):
     assert (plan["runs"], plan["held"], plan["to_run"]) == (4, 2, 2)
     [group] = plan["groups"]
     assert group["settings"] == {"method": "c3dm"} and group["seeds"] == [0, 1]
-    assert group["scaled_from_epochs"] == 2 * TINY["epochs"] and group["like_rows"] == 2
+    assert group["scaled_from"] == {"epochs": 2 * TINY["epochs"]} and group["like_rows"] == 2
     assert group["seconds"] == pytest.approx(2 * 300.0)  # 600 s at twice the epochs, per run
     assert plan["estimate_cpu_hours"] == round(600.0 / 3600, 2)
     missing = json.loads(rest.read_text())
@@ -208,6 +209,26 @@ def test_plan_says_what_the_rows_hold_and_writes_the_rest(tmp_path):
     text = _cli("sweep", "plan", sweep, "--rows", rows / "done.jsonl").stdout.decode()
     assert "4 runs; 2 in the rows" in text and "2 to run" in text
     assert "method=c3dm  (seeds 0, 1; no like runs in the rows)" in text
+    # no C3DM run of this task, one of another task with four times the demonstrations: that,
+    # scaled by training steps (at the sweep's batch) and by how much slower a step of another
+    # method (Conv-MLP: 60 s here, 120 s there) is there; without such a method, no estimate
+    other_task = "kitting-part" if TINY["task"] != "kitting-part" else "hang-cup"
+    elsewhere = tmp_path / "elsewhere.jsonl"
+    elsewhere.write_text(_timed_rows({**body, "grid": {"method": ["c3dm"]}}, 800.0,
+                                     task=other_task, demos=4 * TINY["demos"]))
+    args = ("sweep", "plan", sweep, "--rows", elsewhere, "--rows", rows / "done.jsonl")
+    assert "method=c3dm  (seeds 0, 1; no like runs in the rows)" in _cli(*args).stdout.decode()
+    conv_there = tmp_path / "conv-there.jsonl"
+    conv_there.write_text(_timed_rows(conv, 120.0, task=other_task))
+    [group] = json.loads(_cli(*args, "--rows", conv_there, "--json").stdout)["groups"]
+    assert group["scaled_from"]["task"] == other_task  # (and its observation, if it differs)
+    assert group["scaled_from"]["demos"] == 4 * TINY["demos"]
+    assert group["task_factor"] == pytest.approx(0.5)
+    ratio = math.ceil(TINY["demos"] / TINY["batch_size"]) \
+        / math.ceil(4 * TINY["demos"] / TINY["batch_size"])
+    assert group["seconds"] == pytest.approx(2 * 800.0 * ratio * 0.5)
+    text = _cli(*args, "--rows", conv_there).stdout.decode()
+    assert f"at task={other_task}" in text and "x 0.5 for the task" in text
 
     only = tmp_path / "only.json"  # a part of the rest, at another priority
     out = _cli("sweep", "plan", sweep, "--rows", rows, "--where", "method=c3dm", "--where",
