@@ -111,16 +111,40 @@ def test_choose_writes_its_table_between_the_markers(tmp_path):
         f"before\n<!-- choose.py rows -->\n{table}<!-- end choose.py -->\nafter\n"
 
 
-def test_the_precision_report_is_its_rows_report(tmp_path):
-    folder = RESULTS / "2026-12-18-precision"
-    rows = ["rows.jsonl", "rows-strict.jsonl", "rows-strict-rest.jsonl", "rows-baselines.jsonl"]
-    proc = subprocess.run([sys.executable, "-m", "c3dm_cli", "report", *rows, "--sweep",
-                           "sweep.json", "--out", str(tmp_path)], cwd=folder,
+# Each results folder's report: the row files ``c3dm report`` makes it from (the others in the
+# folder are first looks or checks that its RUN.md quotes on their own)
+REPORTS = {
+    "2026-12-16-budgets": ["rows.jsonl"],
+    "2026-12-16-feature-zoom-check": ["rows.jsonl", "rows-synthetic.jsonl"],
+    "2026-12-16-ladder": ["rows.jsonl"],
+    "2026-12-16-precision-check": ["rows.jsonl"],
+    "2026-12-18-c3dm-seed-check": ["rows.jsonl"],
+    "2026-12-18-distractors": ["rows.jsonl"],
+    "2026-12-18-drift": ["rows.jsonl"],
+    "2026-12-18-precision": ["rows.jsonl", "rows-strict.jsonl", "rows-strict-rest.jsonl",
+                             "rows-baselines.jsonl"],
+    "2026-12-18-sample-efficiency": ["rows.jsonl"],
+    "2026-12-18-timesteps": ["rows.jsonl"],
+    "2026-12-24-feature-zoom-study": ["rows.jsonl"],
+}
+
+
+def test_every_report_in_the_results_is_listed():
+    assert {p.parent.name for p in RESULTS.glob("*/report.md")} == set(REPORTS)
+
+
+@pytest.mark.parametrize("name", sorted(REPORTS))
+def test_a_report_is_its_rows_report(name, tmp_path):
+    """``report.md`` / ``report.csv`` are ``c3dm report`` of the folder's rows as they are:
+    appending rows (or changing the sweep's report hints) without regenerating them fails."""
+    folder = RESULTS / name
+    proc = subprocess.run([sys.executable, "-m", "c3dm_cli", "report", *REPORTS[name],
+                           "--sweep", "sweep.json", "--out", str(tmp_path)], cwd=folder,
                           capture_output=True, text=True, timeout=300,
                           env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert proc.returncode == 0, proc.stderr
-    for name in ("report.md", "report.csv"):
-        assert (tmp_path / name).read_text() == (folder / name).read_text(), name
+    for file in ("report.md", "report.csv"):
+        assert (tmp_path / file).read_text() == (folder / file).read_text(), file
 
 
 def test_a_headline_cell_is_what_its_rows_give():
