@@ -80,7 +80,7 @@ def test_a_sweep_of_includes_only_runs_exactly_its_includes():
                                            ("distractors-study", 30), ("sweeping-check", 6),
                                            ("c3dm-seed-check", 10), ("precision-study", 126),
                                            ("drift-k-check", 6), ("drift-window-check", 6),
-                                           ("budgets-precision", 153),
+                                           ("budgets-precision", 156),
                                            ("sim-gap-train-noise", 24), ("sweeping-zoom", 12),
                                            ("sweeping-budgets", 42), ("methods-by-task-study", 35)])
 def test_study_sweeps_expand_to_their_planned_runs(name, runs):
