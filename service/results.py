@@ -155,9 +155,10 @@ def _like_seconds(spec: dict, cost: dict) -> tuple[float, int, dict, float | Non
     steps (``scaled_from``: their :data:`LIKE` settings that differ, ``{}`` for the same):
     the same settings; failing that, the fewest of task, observation and demos differing,
     then the nearest steps, then the nearest demos. Runs of another task or observation are
-    scaled once more by ``task_factor``: how much slower a step is there for the other
-    methods the rows have on both (the median of their ratios; an episode's length differs
-    by task, 20x between sweeping-piles and place-red-in-green). None where the rows have no
+    scaled once more by ``task_factor``: how much slower an epoch's step is there for the
+    other methods the rows have on both (the median of their ratios; a task's samples a
+    demonstration and its episodes' length differ: x 14 from place-red-in-green to
+    sweeping-piles, whose demonstrations are several pushes). None where the rows have no
     run of the method, or no other method on both tasks. Steps assume ``spec``'s batch."""
     import math
     from statistics import median
