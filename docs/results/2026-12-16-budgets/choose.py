@@ -88,6 +88,8 @@ for row in rows:
 budgets = sorted({e for by in cells.values() for e in by})
 table = ["| method | version | task | " + " | ".join(f"{e} epochs" for e in budgets)
          + " | chosen | next candidate |", "|---|---|---|" + "---|" * (len(budgets) + 2)]
+
+
 def label(cell):
     """A candidate's name in the table: the method, then the settings that name it."""
     return cell[0] + "".join(f", {k}={v}" for k, v in cell[3])
@@ -128,11 +130,9 @@ for (method, version, task, named), by in sorted(cells.items(),
                  + " | ".join(row_cells)
                  + f" | **{chosen}**{mark} | {following or 'final'} |")
 
-if args.json:
-    pass
-elif args.into is None:
+if args.into is None and not args.json:
     print("\n".join(table))
-else:
+elif args.into is not None:
     text = args.into.read_text()
     start, end = text.find("\n<!-- choose.py"), text.find("<!-- end choose.py -->")
     if start < 0 or end < start:
