@@ -149,7 +149,22 @@ def _steps(settings: dict, batch: int) -> int:
     return settings["epochs"] * -(-(settings.get("demos") or 1) // max(batch, 1))
 
 
-def _like_seconds(spec: dict, cost: dict) -> tuple[float, int, dict, float | None] | None:
+def _paces(cost: dict, batch: int) -> dict[tuple, dict[tuple, list[float]]]:
+    """Seconds a training step of the rows' runs in ``cost``, by method and constraint, then
+    by task and observation (:func:`_like_seconds`' task factor)."""
+    from statistics import median
+
+    pace: dict[tuple, dict[tuple, list[float]]] = {}
+    for k, seconds in cost.items():
+        r = dict(zip(LIKE, k, strict=True))
+        if r["epochs"]:
+            pace.setdefault((r["method"], r["constrain"]), {}).setdefault(
+                (r["task"], r["observation"]), []).append(median(seconds) / _steps(r, batch))
+    return pace
+
+
+def _like_seconds(spec: dict, cost: dict, paces: dict[int, dict] | None = None
+                  ) -> tuple[float, int, dict, float | None] | None:
     """``(seconds, rows, scaled_from, task_factor)`` for a run like ``spec``: the median wall
     time of the rows' runs of its method (and constraint) nearest to it, scaled by training
     steps (``scaled_from``: their :data:`LIKE` settings that differ, ``{}`` for the same):
@@ -159,7 +174,8 @@ def _like_seconds(spec: dict, cost: dict) -> tuple[float, int, dict, float | Non
     other methods the rows have on both (the median of their ratios; a task's samples a
     demonstration and its episodes' length differ: x 14 from place-red-in-green to
     sweeping-piles, whose demonstrations are several pushes). None where the rows have no
-    run of the method, or no other method on both tasks. Steps assume ``spec``'s batch."""
+    run of the method, or no other method on both tasks. Steps assume ``spec``'s batch;
+    ``paces`` caches :func:`_paces` by batch across the calls of one plan."""
     import math
     from statistics import median
 
@@ -184,10 +200,10 @@ def _like_seconds(spec: dict, cost: dict) -> tuple[float, int, dict, float | Non
     seconds = cost[tuple(best.values())]
     factor = None
     if (best["task"], best["observation"]) != (like["task"], like["observation"]):
-        pace: dict[tuple, dict[tuple, list[float]]] = {}  # method -> (task, obs) -> s a step
-        for k, r in runs.items():
-            pace.setdefault((r["method"], r["constrain"]), {}).setdefault(
-                (r["task"], r["observation"]), []).append(median(cost[k]) / _steps(r, batch))
+        paces = {} if paces is None else paces
+        if batch not in paces:
+            paces[batch] = _paces(cost, batch)
+        pace = paces[batch]
         there, here = (best["task"], best["observation"]), (like["task"], like["observation"])
         ratios = [median(p[here]) / median(p[there]) for m, p in pace.items()
                   if here in p and there in p and m != (like["method"], like["constrain"])]
@@ -262,6 +278,7 @@ def plan(runs: list[tuple[str, dict]], axes_named: list[str], rows: list[RunResu
             and len({repr(f.get(a)) for f in flats.values()}) > 1]
     groups: dict[str, dict] = {}
     trained: set[str] = set()  # model keys a run to do trains
+    paces: dict[int, dict] = {}  # _like_seconds' task factors' table, built once a batch
     for key, s in runs:
         if key in held:
             continue
@@ -283,7 +300,7 @@ def plan(runs: list[tuple[str, dict]], axes_named: list[str], rows: list[RunResu
             g["seconds"] = (g["seconds"] or 0.0) + median(evaluation)
             continue
         trained.add(model)
-        like = _like_seconds(s, cost)
+        like = _like_seconds(s, cost, paces)
         if like is not None:
             g["seconds"] = (g["seconds"] or 0.0) + like[0]
             g["training_seconds"] += like[0]

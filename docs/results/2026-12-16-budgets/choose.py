@@ -38,13 +38,14 @@ from reports.rows import flat_items
 _ap = argparse.ArgumentParser(description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
 _ap.add_argument("rows", nargs="*", type=Path, help="result-row files (default: this folder's)")
-_ap.add_argument("--into", type=Path, metavar="FILE.md",
-                 help="write the table into FILE.md between its lines '<!-- choose.py ... -->' "
-                      "and '<!-- end choose.py -->' instead of printing it")
-_ap.add_argument("--json", action="store_true",
-                 help="print a JSON object a cell a line instead of the table: method, settings "
-                      "(those naming the candidate), version, task, success by epochs "
-                      "(mean and per seed), chosen, incomplete, next (null: final)")
+_out = _ap.add_mutually_exclusive_group()
+_out.add_argument("--into", type=Path, metavar="FILE.md",
+                  help="write the table into FILE.md between its lines '<!-- choose.py ... -->' "
+                       "and '<!-- end choose.py -->' instead of printing it")
+_out.add_argument("--json", action="store_true",
+                  help="print a JSON object a cell a line instead of the table: method, "
+                       "settings (those naming the candidate), version, task, success by "
+                       "epochs (mean and per seed), chosen, incomplete, next (null: final)")
 MAX_EPOCHS = 3000  # the longest budget the rule adds
 args = _ap.parse_args()
 paths = args.rows or [Path(__file__).with_name("rows.jsonl")]
@@ -85,18 +86,15 @@ for row in rows:
     cells[name, version, task, named].setdefault(row["spec"]["epochs"], {})[
         row["spec"]["seed"]] = row["metrics"]["success_rate"]
 
-budgets = sorted({e for by in cells.values() for e in by})
-table = ["| method | version | task | " + " | ".join(f"{e} epochs" for e in budgets)
-         + " | chosen | next candidate |", "|---|---|---|" + "---|" * (len(budgets) + 2)]
-
 
 def label(cell):
     """A candidate's name in the table: the method, then the settings that name it."""
-    return cell[0] + "".join(f", {k}={v}" for k, v in cell[3])
+    return cell["method"] + "".join(f", {k}={json.dumps(v)}" for k, v in cell["settings"].items())
 
 
-for (method, version, task, named), by in sorted(cells.items(),
-                                                 key=lambda c: (label(c[0]), *c[0][1:3])):
+def choose(method, version, task, named, by):
+    """A cell's record (what ``--json`` prints a line each): the rule's choice among its
+    budgets, what is incomplete, the next candidate."""
     med = {e: statistics.mean(v.values()) for e, v in by.items()}
     # the choice is among the candidates with every seed: one short of seeds is shown, not
     # chosen (one seed's 98 % is no mean over three), and flagged where it could still change
@@ -111,28 +109,35 @@ for (method, version, task, named), by in sorted(cells.items(),
     # the next candidate, where the largest complete one won below 100 % (a longer one could
     # at best tie) and short of MAX_EPOCHS; shown while it runs (flagged "incomplete" above)
     grow = chosen == max(complete) and best < 1 and chosen < MAX_EPOCHS
-    following = min(round(1.5 * chosen), MAX_EPOCHS) if grow else None
-
-    if args.json:
-        print(json.dumps({
-            "method": method, "settings": {k: json.loads(v) for k, v in named},
+    return {"method": method, "settings": {k: json.loads(v) for k, v in named},
             "version": version, "task": task, "chosen": chosen, "incomplete": missing,
-            "next": following,
+            "next": min(round(1.5 * chosen), MAX_EPOCHS) if grow else None,
             "epochs": {str(e): {"mean": med[e], "seeds": {str(s): v for s, v in by[e].items()}}
-                       for e in sorted(by)}}))
-        continue
-    row_cells = []
-    for e in budgets:
-        seeds = " / ".join(f"{100 * by[e][s]:.0f}" for s in sorted(by.get(e, {})))
-        row_cells.append(f"{100 * med[e]:.1f} ({seeds})" if e in by else "-")
-    mark = f" (incomplete: {', '.join(map(str, missing))})" if missing else ""
-    table.append(f"| {label((method, version, task, named))} | {version} | {task} | "
-                 + " | ".join(row_cells)
-                 + f" | **{chosen}**{mark} | {following or 'final'} |")
+                       for e in sorted(by)}}
 
-if args.into is None and not args.json:
+
+records = [choose(*cell, by) for cell, by in cells.items()]
+records.sort(key=lambda r: (label(r), r["version"], r["task"]))
+budgets = sorted({int(e) for r in records for e in r["epochs"]})
+table = ["| method | version | task | " + " | ".join(f"{e} epochs" for e in budgets)
+         + " | chosen | next candidate |", "|---|---|---|" + "---|" * (len(budgets) + 2)]
+for r in records:
+    row_cells = []
+    for e in map(str, budgets):
+        got = r["epochs"].get(e)
+        seeds = " / ".join(f"{100 * got['seeds'][s]:.0f}" for s in sorted(got["seeds"])) \
+            if got else ""
+        row_cells.append(f"{100 * got['mean']:.1f} ({seeds})" if got else "-")
+    mark = f" (incomplete: {', '.join(map(str, r['incomplete']))})" if r["incomplete"] else ""
+    table.append(f"| {label(r)} | {r['version']} | {r['task']} | " + " | ".join(row_cells)
+                 + f" | **{r['chosen']}**{mark} | {r['next'] or 'final'} |")
+
+if args.json:
+    for r in records:
+        print(json.dumps(r))
+elif args.into is None:
     print("\n".join(table))
-elif args.into is not None:
+else:
     text = args.into.read_text()
     start, end = text.find("\n<!-- choose.py"), text.find("<!-- end choose.py -->")
     if start < 0 or end < start:
