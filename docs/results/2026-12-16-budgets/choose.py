@@ -125,9 +125,11 @@ for r in records:
     row_cells = []
     for e in map(str, budgets):
         got = r["epochs"].get(e)
-        seeds = " / ".join(f"{100 * got['seeds'][s]:.0f}" for s in sorted(got["seeds"])) \
-            if got else ""
-        row_cells.append(f"{100 * got['mean']:.1f} ({seeds})" if got else "-")
+        if got is None:
+            row_cells.append("-")
+            continue
+        seeds = " / ".join(f"{100 * got['seeds'][s]:.0f}" for s in sorted(got["seeds"]))
+        row_cells.append(f"{100 * got['mean']:.1f} ({seeds})")
     mark = f" (incomplete: {', '.join(map(str, r['incomplete']))})" if r["incomplete"] else ""
     table.append(f"| {label(r)} | {r['version']} | {r['task']} | " + " | ".join(row_cells)
                  + f" | **{r['chosen']}**{mark} | {r['next'] or 'final'} |")
