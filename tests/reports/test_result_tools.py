@@ -111,6 +111,21 @@ def test_choose_writes_its_table_between_the_markers(tmp_path):
         f"before\n<!-- choose.py rows -->\n{table}<!-- end choose.py -->\nafter\n"
 
 
+def test_the_ladder_write_up_shows_its_rows_table():
+    """RUN.md's ladder table is ``table.py``'s output on the row files its marker names (from
+    the folder); each step matches rows of either method version by its resolved settings, so
+    the place-red-in-green half (version 3) fills every line."""
+    folder = RESULTS / "2026-12-16-ladder"
+    text = (folder / "RUN.md").read_text()
+    head, rest = text.split("<!-- table.py ", 1)
+    args, rest = rest.split(" -->\n", 1)
+    shown = rest.split("<!-- end table.py -->")[0]
+    table = tool(folder / "table.py", *(str(folder / a) for a in args.split()))
+    assert shown == table
+    lines = table.splitlines()[2:]
+    assert len(lines) == 13 and all(line.split(" | ")[2] != "-" for line in lines)
+
+
 # Each results folder's report: the row files ``c3dm report`` makes it from (the others in the
 # folder are first looks or checks that its RUN.md quotes on their own)
 REPORTS = {
