@@ -74,7 +74,7 @@ def test_a_sweep_of_includes_only_runs_exactly_its_includes():
                                            ("budgets", 48), ("feature-zoom-check", 12),
                                            ("feature-zoom-study", 12),
                                            ("precision-check", 8), ("sim-gap-study", 204),
-                                           ("budgets-baselines", 69),
+                                           ("budgets-baselines", 72),
                                            ("sample-efficiency-study", 64),
                                            ("timesteps-study", 30), ("drift-study", 25),
                                            ("distractors-study", 30), ("sweeping-check", 6),
