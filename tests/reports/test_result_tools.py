@@ -117,7 +117,7 @@ def test_the_ladder_write_up_shows_its_rows_table():
     the place-red-in-green half (version 3) fills every line."""
     folder = RESULTS / "2026-12-16-ladder"
     text = (folder / "RUN.md").read_text()
-    head, rest = text.split("<!-- table.py ", 1)
+    _, rest = text.split("<!-- table.py ", 1)
     args, rest = rest.split(" -->\n", 1)
     shown = rest.split("<!-- end table.py -->")[0]
     table = tool(folder / "table.py", *(str(folder / a) for a in args.split()))
