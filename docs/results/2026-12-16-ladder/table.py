@@ -15,6 +15,7 @@ A run belongs to the include whose resolved spec (``c3dm.spec.resolve``) it has,
 """
 
 import argparse
+import functools
 import json
 import statistics
 from pathlib import Path
@@ -35,8 +36,12 @@ LABELS = {"t_min": "t floor", "t_power": "t = u^p", "chain_input": "chain",
 
 
 def matches(run: dict, include: dict) -> bool:
-    want = resolve({**sweep["base"], **include, "seed": run["spec"]["seed"]})
-    return as_resolved_now(run["spec"]) == as_resolved_now(want)
+    return as_resolved_now({**run["spec"], "seed": 0}) == wanted(json.dumps(include))
+
+
+@functools.cache
+def wanted(include: str) -> dict:
+    return as_resolved_now(resolve({**sweep["base"], **json.loads(include), "seed": 0}))
 
 
 def label(policy: dict) -> str:
